@@ -1,0 +1,137 @@
+"""Time-varying linear-Gaussian controllers.
+
+    p(u_t | x_t) = N(K_t x_t + k_t, S_t),   t = 0 .. T-1
+
+with K: [T, dU, dX], k: [T, dU], S: [T, dU, dU]. The precision P_t = S_t^-1 and
+the Cholesky factor chol_S_t (lower, S = L L^T) are stored beside S because the
+KL-constrained LQR and the sampler both need them at every step.
+
+Two initializations (REFERENCE.md sec. 2, "Initial controllers"):
+- `init_pd`: a PD controller around x0, u = -gains (q - q0) - gains*vel_mult qd;
+- `init_lqr`: an LQR that holds x0 under a guessed double-integrator model.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+
+class LinearGaussian(NamedTuple):
+    """A time-varying linear-Gaussian controller (a pytree)."""
+
+    K: jax.Array  # [T, dU, dX]
+    k: jax.Array  # [T, dU]
+    S: jax.Array  # [T, dU, dU] covariance
+    chol_S: jax.Array  # [T, dU, dU] lower Cholesky factor of S
+    P: jax.Array  # [T, dU, dU] precision S^-1
+
+    @property
+    def T(self) -> int:
+        return self.K.shape[-3]
+
+    @property
+    def dU(self) -> int:
+        return self.K.shape[-2]
+
+    @property
+    def dX(self) -> int:
+        return self.K.shape[-1]
+
+
+def _sym(A: jax.Array) -> jax.Array:
+    return 0.5 * (A + jnp.swapaxes(A, -1, -2))
+
+
+def from_covariance(K: jax.Array, k: jax.Array, S: jax.Array) -> LinearGaussian:
+    """Builds a controller from K [T,dU,dX], k [T,dU], S [T,dU,dU] (symmetric PD)."""
+    S = _sym(S)
+    L = jnp.linalg.cholesky(S)
+    eye = jnp.broadcast_to(jnp.eye(S.shape[-1]), S.shape)
+    P = _sym(jax.scipy.linalg.cho_solve((L, True), eye))
+    return LinearGaussian(K, k, S, L, P)
+
+
+def from_precision(K: jax.Array, k: jax.Array, P: jax.Array) -> LinearGaussian:
+    """Builds a controller from its precision P [T,dU,dU] (the LQR's Q_uu)."""
+    P = _sym(P)
+    LP = jnp.linalg.cholesky(P)
+    eye = jnp.broadcast_to(jnp.eye(P.shape[-1]), P.shape)
+    S = _sym(jax.scipy.linalg.cho_solve((LP, True), eye))
+    return LinearGaussian(K, k, S, jnp.linalg.cholesky(S), P)
+
+
+def act(ctrl: LinearGaussian, t: int, x: jax.Array, noise: jax.Array) -> jax.Array:
+    """u = K_t x + k_t + chol_S_t noise for x [..., dX], noise [..., dU] ~ N(0, I)."""
+    return x @ ctrl.K[t].T + ctrl.k[t] + noise @ ctrl.chol_S[t].T
+
+
+def init_pd(
+    x0: np.ndarray,
+    dU: int,
+    T: int,
+    pos_idx: np.ndarray,
+    vel_idx: np.ndarray,
+    gains: np.ndarray | float = 1.0,
+    vel_mult: float = 0.1,
+    init_var: float = 0.1,
+) -> LinearGaussian:
+    """PD controller around x0: u = -gains * ((q - q0) + vel_mult * qd), noise init_var I.
+
+    x0: [dX]; pos_idx, vel_idx: [dU] indices of the actuated joints' positions and
+    velocities inside x. Every other state coordinate gets zero gain.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    dX = x0.shape[0]
+    g = np.broadcast_to(np.asarray(gains, dtype=np.float64), (dU,))
+    K = np.zeros((dU, dX))
+    K[np.arange(dU), pos_idx] = -g
+    K[np.arange(dU), vel_idx] = -g * vel_mult
+    k = -K @ x0
+    S = init_var * np.eye(dU)
+    return from_covariance(
+        jnp.asarray(np.broadcast_to(K, (T, dU, dX))),
+        jnp.asarray(np.broadcast_to(k, (T, dU))),
+        jnp.asarray(np.broadcast_to(S, (T, dU, dU))),
+    )
+
+
+def init_lqr(
+    x0: np.ndarray,
+    dU: int,
+    T: int,
+    dt: float,
+    pos_idx: np.ndarray,
+    vel_idx: np.ndarray,
+    action_cost: float = 1.0,
+    state_cost: float = 1.0,
+    init_var: float = 0.1,
+) -> LinearGaussian:
+    """Stationary LQR that holds x0 under a guessed double integrator.
+
+    Each actuated joint is modelled as q'' = u (step dt); the infinite-horizon
+    discrete LQR gain for cost state_cost |q - q0|^2 + state_cost |qd|^2 +
+    action_cost |u|^2 is applied around x0. x0: [dX]; pos_idx, vel_idx: [dU].
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    dX = x0.shape[0]
+    A = np.block([[np.eye(dU), dt * np.eye(dU)], [np.zeros((dU, dU)), np.eye(dU)]])
+    B = np.vstack([0.5 * dt**2 * np.eye(dU), dt * np.eye(dU)])
+    Q = state_cost * np.eye(2 * dU)
+    R = action_cost * np.eye(dU)
+    V = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    G = np.linalg.solve(R + B.T @ V @ B, B.T @ V @ A)  # u = -G [q; qd]
+    K = np.zeros((dU, dX))
+    K[:, pos_idx] = -G[:, :dU]
+    K[:, vel_idx] = -G[:, dU:]
+    k = -K @ x0
+    S = init_var * np.eye(dU)
+    return from_covariance(
+        jnp.asarray(np.broadcast_to(K, (T, dU, dX))),
+        jnp.asarray(np.broadcast_to(k, (T, dU))),
+        jnp.asarray(np.broadcast_to(S, (T, dU, dU))),
+    )
