@@ -110,17 +110,21 @@ def init_lqr(
     action_cost: float = 1.0,
     state_cost: float = 1.0,
     init_var: float = 0.1,
+    accel_gain: np.ndarray | None = None,
 ) -> LinearGaussian:
     """Stationary LQR that holds x0 under a guessed double integrator.
 
-    Each actuated joint is modelled as q'' = u (step dt); the infinite-horizon
-    discrete LQR gain for cost state_cost |q - q0|^2 + state_cost |qd|^2 +
-    action_cost |u|^2 is applied around x0. x0: [dX]; pos_idx, vel_idx: [dU].
+    The actuated joints are modelled as q'' = G u (step dt, G = accel_gain
+    [dU, dU], identity by default; a task can supply M(q0)^-1 times its
+    actuator moments); the infinite-horizon discrete LQR gain for cost
+    state_cost |q - q0|^2 + state_cost |qd|^2 + action_cost |u|^2 is applied
+    around x0. x0: [dX]; pos_idx, vel_idx: [dU].
     """
     x0 = np.asarray(x0, dtype=np.float64)
     dX = x0.shape[0]
+    G = np.eye(dU) if accel_gain is None else np.asarray(accel_gain, dtype=np.float64)
     A = np.block([[np.eye(dU), dt * np.eye(dU)], [np.zeros((dU, dU)), np.eye(dU)]])
-    B = np.vstack([0.5 * dt**2 * np.eye(dU), dt * np.eye(dU)])
+    B = np.vstack([0.5 * dt**2 * G, dt * G])
     Q = state_cost * np.eye(2 * dU)
     R = action_cost * np.eye(dU)
     V = scipy.linalg.solve_discrete_are(A, B, Q, R)

@@ -1,0 +1,190 @@
+"""The task interface: physics, conditions, state, observation, cost and metric.
+
+A task separates
+- physics: a MuJoCo model (one per condition where a condition changes the
+  physics, e.g. a slot position; shared otherwise);
+- conditions: named initial states and goals, split into train and test;
+- the state x [dX] that the controllers and the dynamics fit see, computed from
+  MuJoCo's data (joint positions and velocities plus task features such as the
+  fingertip's offset to the target, which make the cost a simple function of x);
+- the policy observation o = x[obs_idx] [dO], possibly partial;
+- a differentiable cost l(x, u, t) in JAX with its terms reported separately;
+- a headline metric over rollouts.
+
+Task ids are versioned (`reacher2d-v0`); the short name without the version
+resolves to the newest version.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from functools import cached_property
+from importlib import resources
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Condition:
+    """One initial state and goal of a task."""
+
+    name: str
+    qpos: tuple[float, ...]
+    qvel: tuple[float, ...]
+    goal: tuple[float, ...] = ()  # task-specific, e.g. a target position
+
+
+class ModelError(ValueError):
+    """A task's MuJoCo model is missing or malformed."""
+
+
+def load_model(xml_name: str) -> mujoco.MjModel:
+    """Loads an MJCF file shipped in policysearch/tasks/assets."""
+    path = resources.files("policysearch.tasks") / "assets" / xml_name
+    if not path.is_file():
+        raise ModelError(f"model file not found: {path}")
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as e:  # MuJoCo's parse/compile errors
+        raise ModelError(f"model file {path} is malformed: {str(e).splitlines()[0]}") from None
+
+
+class Task(abc.ABC):
+    """Base class of MuJoCo tasks. Subclasses set the class attributes and methods."""
+
+    name: ClassVar[str]  # short name, e.g. "reacher2d"
+    version: ClassVar[int]
+    metric_name: ClassVar[str]  # e.g. "final distance to target"
+    metric_lower_is_better: ClassVar[bool] = True
+
+    # ----- set by subclasses' __init__ -----
+    T: int  # time steps per episode
+    frame_skip: int  # physics steps per control step
+    state_labels: tuple[str, ...]  # [dX] names of the state coordinates
+    obs_idx: np.ndarray  # [dO] indices of x the policy observes
+    pos_idx: np.ndarray  # [dU] indices of the actuated joints' positions in x
+    vel_idx: np.ndarray  # [dU] ... and their velocities
+    train_conditions: tuple[Condition, ...]
+    test_conditions: tuple[Condition, ...]
+
+    @property
+    def id(self) -> str:
+        return f"{self.name}-v{self.version}"
+
+    # ----- physics -----
+    @abc.abstractmethod
+    def make_model(self, condition: Condition) -> mujoco.MjModel:
+        """A MuJoCo model for this condition (may be shared between conditions)."""
+
+    @cached_property
+    def _models(self) -> dict[str, mujoco.MjModel]:
+        return {}
+
+    def model(self, condition: Condition) -> mujoco.MjModel:
+        """The (cached) model for a condition."""
+        if condition.name not in self._models:
+            self._models[condition.name] = self.make_model(condition)
+        return self._models[condition.name]
+
+    @property
+    def dt(self) -> float:
+        """Control period in seconds."""
+        return float(self.model(self.train_conditions[0]).opt.timestep * self.frame_skip)
+
+    @property
+    def dX(self) -> int:
+        return len(self.state_labels)
+
+    @property
+    def dU(self) -> int:
+        return int(self.model(self.train_conditions[0]).nu)
+
+    @property
+    def dO(self) -> int:
+        return len(self.obs_idx)
+
+    def conditions(self, split: str = "train") -> tuple[Condition, ...]:
+        if split not in ("train", "test"):
+            raise ValueError(f"unknown condition split {split!r}; valid: train, test")
+        return self.train_conditions if split == "train" else self.test_conditions
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, condition: Condition) -> None:
+        """Puts data in the condition's initial state (and goal), forward-computed."""
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = condition.qpos
+        data.qvel[:] = condition.qvel
+        self.apply_goal(model, data, condition)
+        mujoco.mj_forward(model, data)
+
+    def initial_state(self, condition: Condition) -> np.ndarray:
+        """The state x [dX] of a condition's initial configuration."""
+        model = self.model(condition)
+        data = mujoco.MjData(model)
+        self.reset(model, data, condition)
+        return self.state(data.qpos[None], data.qvel[None], data.sensordata[None], condition)[0]
+
+    def accel_gain(self, condition: Condition) -> np.ndarray:
+        """d qdd / d u [dU, dU] at the initial state: M(q0)^-1 times the actuator moments,
+        restricted to the actuated joints (the double integrator `init_lqr` guesses)."""
+        model = self.model(condition)
+        data = mujoco.MjData(model)
+        self.reset(model, data, condition)
+        Minv = np.zeros((model.nv, model.nv))
+        mujoco.mj_solveM(model, data, Minv, np.eye(model.nv))
+        moment = np.zeros((model.nu, model.nv))
+        for i in range(model.nu):
+            moment[i, model.jnt_dofadr[model.actuator_trnid[i, 0]]] = model.actuator_gear[i, 0]
+        dofs = [model.jnt_dofadr[model.actuator_trnid[i, 0]] for i in range(model.nu)]
+        return (Minv @ moment.T)[dofs]
+
+    def apply_goal(self, model: mujoco.MjModel, data: mujoco.MjData, condition: Condition) -> None:
+        """Shows the condition's goal in the scene (e.g. moves a mocap target)."""
+
+    @abc.abstractmethod
+    def state(self, qpos: np.ndarray, qvel: np.ndarray, sensordata: np.ndarray, condition: Condition) -> np.ndarray:
+        """State x [B, dX] from qpos [B, nq], qvel [B, nv], sensordata [B, nsensordata]."""
+
+    def observation(self, x: jax.Array | np.ndarray):
+        """Policy observation o = x[..., obs_idx]."""
+        return x[..., self.obs_idx]
+
+    # ----- cost and metric -----
+    @abc.abstractmethod
+    def cost_terms(self, x: jax.Array, u: jax.Array, t: jax.Array) -> dict[str, jax.Array]:
+        """The cost's named terms at one step (JAX scalars); they sum to cost()."""
+
+    def cost(self, x: jax.Array, u: jax.Array, t: jax.Array) -> jax.Array:
+        """l(x [dX], u [dU], t []) -> scalar, differentiable in x and u."""
+        return sum(self.cost_terms(x, u, t).values())
+
+    @abc.abstractmethod
+    def metric(self, X: np.ndarray, U: np.ndarray, condition: Condition) -> np.ndarray:
+        """Headline metric of each rollout: X [N, T, dX], U [N, T, dU] -> [N]."""
+
+    # ----- limits -----
+    max_abs_state: ClassVar[float] = 1e3  # a rollout whose |x| exceeds this has diverged
+
+    def describe(self) -> dict:
+        """A one-row summary for `policysearch tasks`."""
+        return {
+            "id": self.id,
+            "dX": self.dX,
+            "dO": self.dO,
+            "dU": self.dU,
+            "T": self.T,
+            "dt": self.dt,
+            "train": len(self.train_conditions),
+            "test": len(self.test_conditions),
+            "metric": self.metric_name,
+        }
+
+
+def l1_l2(d: jax.Array, l1: float, l2: float, alpha: float) -> jax.Array:
+    """The reference code's distance penalty 1/2 l2 |d|^2 + l1 sqrt(alpha + |d|^2)."""
+    sq = jnp.sum(d**2)
+    return 0.5 * l2 * sq + l1 * jnp.sqrt(alpha + sq)
