@@ -168,12 +168,6 @@ def policy(state: LQRState) -> LinearGaussianPolicy:
     return LinearGaussianPolicy(state.ctrl)
 
 
-def next_key(state: LQRState) -> tuple[LQRState, jax.Array]:
-    """Splits the state's key: returns the advanced state and a key for sampling."""
-    key, sub = jax.random.split(state.key)
-    return state._replace(key=key), sub
-
-
 def _push(buf: jax.Array, new: jax.Array) -> jax.Array:
     """Appends new [N, ...] to the fixed-size buffer [B, ...], dropping the oldest."""
     B = buf.shape[0]
@@ -216,7 +210,7 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
     key, *cond_keys = jax.random.split(state.key, M + 1)
     state = state._replace(key=key)
     times = dict(dynamics=0.0, gmm=0.0, traj=0.0)
-    out = {f"cond{m}/{k}": np.nan for m in range(M) for k in ("cost", "metric", "eta", "step_mult", "kl")}
+    out = {f"cond{m}/{k}": np.nan for m in range(M) for k in ("cost", "metric", "eta", "step_mult", "kl", "dual_iters")}
     events = []
 
     for m in range(M):

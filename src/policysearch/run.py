@@ -1,0 +1,209 @@
+"""The training loop: sampling, algorithm steps, logging, checkpoints, plots.
+
+A run directory holds
+- `config.json`: the resolved configuration;
+- `metrics.csv`: one row per iteration (the first columns are fixed, see COLUMNS);
+- `checkpoint.npz` + `checkpoint.json`: the algorithm state after the last
+  completed iteration (a killed run resumes from it and loses nothing);
+- `learning_curve.png`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from policysearch import algos, checkpoint, tasks
+from policysearch.algos.trajopt import LQRConfig, NumericalError
+from policysearch.plotting import plot_learning_curve
+from policysearch.sampler import SamplerConfig, make_sampler
+
+COLUMNS = ("iteration", "samples", "env_steps", "wall_s", "cost", "metric", "eta", "step_mult", "kl", "events")
+"""The fixed leading columns of metrics.csv; per-condition and timing columns follow."""
+
+TIMING_PREFIXES = ("wall_s", "time/")
+"""Columns that measure time and so differ between otherwise identical runs."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Train a controller on a task; the run's files go to --out."""
+
+    task: str = "reacher2d"  # task id (see `policysearch tasks`)
+    algo: str = "lqr"  # algorithm (see `policysearch algos`)
+    iterations: int = 10  # iterations to run in total (a resumed run continues up to this)
+    seed: int = 0  # seeds sampling noise and every random choice of the algorithm
+    out: Path = Path("runs/reacher2d-lqr")  # run directory
+    resume: bool = True  # continue from out/checkpoint when it exists
+    lqr: LQRConfig = LQRConfig()  # settings of --algo lqr
+    sampler: SamplerConfig = SamplerConfig()
+
+    def __post_init__(self):
+        if self.iterations < 1:
+            raise ValueError(f"iterations={self.iterations} is out of range; allowed: >= 1")
+
+
+class RunError(RuntimeError):
+    """A run stopped on an error that was logged; the state is saved."""
+
+
+def resolved_config(cfg: TrainConfig) -> dict:
+    d = _jsonable(dataclasses.asdict(cfg))
+    d["task"] = tasks.resolve(cfg.task)
+    return d
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _same_run(a: dict, b: dict) -> bool:
+    """Whether two resolved configs describe the same run (length and paths may differ)."""
+    ignore = {"iterations", "out", "resume"}
+    return {k: v for k, v in a.items() if k not in ignore} == {k: v for k, v in b.items() if k not in ignore}
+
+
+def _columns(num_conditions: int) -> list[str]:
+    per_cond = ("cost", "metric", "eta", "step_mult", "kl", "dual_iters")
+    timing = ("time/sample_s", "time/gmm_s", "time/dynamics_s", "time/traj_s")
+    return list(COLUMNS) + list(timing) + [f"cond{m}/{k}" for m in range(num_conditions) for k in per_cond]
+
+
+def read_metrics(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _write_metrics(path: Path, columns: list[str], rows: list[dict]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _append_metrics(path: Path, columns: list[str], row: dict) -> None:
+    with open(path, "a", newline="") as fh:
+        csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore").writerow(row)
+
+
+def train(cfg: TrainConfig, console: Console | None = None) -> Path:
+    """Runs (or resumes) training; returns the run directory."""
+    console = console or Console()
+    task = tasks.make(cfg.task)
+    algo = algos.get(cfg.algo)
+    algo_cfg = getattr(cfg, cfg.algo)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = resolved_config(cfg)
+    ckpt = out / "checkpoint"
+    metrics_path = out / "metrics.csv"
+    conditions = task.train_conditions
+    columns = _columns(len(conditions))
+
+    state = algo.init(algo_cfg, task, jax.random.PRNGKey(cfg.seed))
+    wall = 0.0
+    if cfg.resume and checkpoint.exists(ckpt):
+        saved = json.loads((out / "config.json").read_text())
+        if not _same_run(saved, resolved):
+            raise ValueError(
+                f"{out} holds a run with a different configuration; pass a new --out or --no-resume"
+            )
+        state, meta = checkpoint.load(ckpt, state)
+        wall = float(meta["wall_s"])
+        done = int(state.iteration)
+        rows = [r for r in read_metrics(metrics_path) if int(r["iteration"]) <= done] if metrics_path.exists() else []
+        _write_metrics(metrics_path, columns, rows)
+        console.print(f"[bold]resuming[/] {out} at iteration {done}")
+    else:
+        _write_metrics(metrics_path, columns, [])
+    (out / "config.json").write_text(json.dumps(resolved, indent=2))
+    console.print(_config_table(resolved))
+
+    sampler = make_sampler(cfg.sampler)
+    start = int(state.iteration)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.fields[status]}"), TimeElapsedColumn(), console=console,
+    )
+    with progress:
+        bar = progress.add_task(f"{task.id} {cfg.algo}", total=cfg.iterations, completed=start, status="")
+        for it in range(start, cfg.iterations):
+            t0 = time.perf_counter()
+            key, sample_key = jax.random.split(state.key)
+            state = state._replace(key=key)
+            traj = sampler.sample(task, algo.policy(state), conditions, algo_cfg.samples, sample_key)
+            t_sample = time.perf_counter() - t0
+            try:
+                state, metrics = algo.step(algo_cfg, task, state, traj)
+            except NumericalError as e:
+                raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
+            wall += time.perf_counter() - t0
+            row = {
+                "iteration": int(state.iteration),
+                "samples": int(state.samples),
+                "env_steps": int(state.env_steps),
+                "wall_s": round(wall, 4),
+                "time/sample_s": round(t_sample, 4),
+                **metrics,
+            }
+            _append_metrics(metrics_path, columns, row)
+            checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
+            status = f"cost {row['cost']:.3g}  {task.metric_name} {row['metric']:.4f}"
+            if row["events"]:
+                status += f"  [yellow]{row['events']}[/]"
+            progress.update(bar, advance=1, status=status)
+
+    rows = read_metrics(metrics_path)
+    plot_learning_curve(rows, out / "learning_curve.png", title=f"{task.id} / {cfg.algo}", metric_name=task.metric_name)
+    console.print(_summary_table(rows, len(conditions), task.metric_name))
+    console.print(f"wrote {metrics_path}, {out / 'learning_curve.png'}, {out / 'config.json'}")
+    return out
+
+
+def _config_table(resolved: dict) -> Table:
+    table = Table(title="configuration", show_header=False, box=None)
+
+    def add(prefix, d):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                add(f"{prefix}{k}.", v)
+            else:
+                table.add_row(f"{prefix}{k}", str(v))
+
+    add("", resolved)
+    return table
+
+
+def _summary_table(rows: list[dict], num_conditions: int, metric_name: str) -> Table:
+    table = Table(title=f"learning progress ({metric_name})")
+    for col in ("iteration", "samples", "cost", "metric", *(f"cond{m}" for m in range(num_conditions)), "kl", "step_mult", "events"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        fmt = lambda k: f"{float(r[k]):.3g}" if r.get(k) not in (None, "", "nan") else "-"  # noqa: E731
+        table.add_row(
+            r["iteration"], r["samples"], fmt("cost"), fmt("metric"),
+            *(fmt(f"cond{m}/metric") for m in range(num_conditions)), fmt("kl"), fmt("step_mult"), r["events"],
+        )
+    return table
+
+
+def metric_columns_equal(a: list[dict], b: list[dict]) -> bool:
+    """Whether two metrics tables agree in every non-timing column."""
+    strip = lambda rows: [{k: v for k, v in r.items() if not k.startswith(TIMING_PREFIXES)} for r in rows]  # noqa: E731
+    return strip(a) == strip(b)
+
+
