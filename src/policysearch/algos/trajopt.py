@@ -226,20 +226,20 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
             continue
 
         # Dynamics with the GMM prior.
-        t0 = time.perf_counter()
         bX = _push(state.buf_X[m], X)
         bU = _push(state.buf_U[m], U)
         count = jnp.minimum(state.buf_count[m] + N, config.buffer_size)
         prior = None
         if config.prior == "gmm":
+            t0 = time.perf_counter()
             prior, _ = _prior(config, cond_keys[m], bX, bU, count, X, U)
             jax.block_until_ready(prior)
+            times["gmm"] += time.perf_counter() - t0
         t1 = time.perf_counter()
         dyn = fit_dynamics(X, U, prior, config.dynamics_reg)
         cost = costs.expand(task.cost, X, U)
         jax.block_until_ready(cost)
         t2 = time.perf_counter()
-        times["gmm"] += t1 - t0
         times["dynamics"] += t2 - t1
 
         # Step adaptation from the last local model's prediction.

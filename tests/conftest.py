@@ -1,0 +1,12 @@
+import pytest
+
+import policysearch  # noqa: F401  (float64 before any JAX array is made)
+from policysearch.run import TrainConfig, train
+
+
+@pytest.fixture(scope="session")
+def reacher_run(tmp_path_factory):
+    """One 10-iteration LQR run on reacher2d (seed 0), shared by the learning tests."""
+    out = tmp_path_factory.mktemp("reacher") / "run"
+    train(TrainConfig(task="reacher2d", algo="lqr", iterations=10, seed=0, out=out))
+    return out

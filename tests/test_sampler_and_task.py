@@ -1,0 +1,108 @@
+"""The sampler (seeded, batched, divergence detection) and the reacher2d task."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from policysearch import lingauss, tasks
+from policysearch.sampler import LinearGaussianPolicy, LockstepSampler, SamplerConfig, make_sampler
+
+
+@pytest.fixture(scope="module")
+def task():
+    return tasks.make("reacher2d")
+
+
+def controllers(task, gain=1.0, var=0.5):
+    cs = [
+        lingauss.init_pd(task.initial_state(c), task.dU, task.T, task.pos_idx, task.vel_idx, gains=gain, init_var=var)
+        for c in task.train_conditions
+    ]
+    return LinearGaussianPolicy(jax.tree.map(lambda *a: jnp.stack(a), *cs))
+
+
+def test_same_key_same_rollouts_and_threads_agree(task):
+    pol = controllers(task)
+    a = LockstepSampler().sample(task, pol, task.train_conditions, 4, jax.random.PRNGKey(0))
+    b = LockstepSampler().sample(task, pol, task.train_conditions, 4, jax.random.PRNGKey(0))
+    c = LockstepSampler(SamplerConfig(threads=2)).sample(task, pol, task.train_conditions, 4, jax.random.PRNGKey(0))
+    d = LockstepSampler().sample(task, pol, task.train_conditions, 4, jax.random.PRNGKey(1))
+    assert a.X.shape == (2, 4, task.T, task.dX) and a.U.shape == (2, 4, task.T, task.dU)
+    np.testing.assert_array_equal(a.X, b.X)
+    np.testing.assert_array_equal(a.X, c.X)
+    assert not np.allclose(a.X, d.X)
+    assert not a.diverged.any()
+    for m, cond in enumerate(task.train_conditions):
+        np.testing.assert_allclose(a.X[m, :, 0], np.broadcast_to(task.initial_state(cond), (4, task.dX)))
+
+
+def test_rollout_matches_a_plain_mujoco_loop(task):
+    """The batched sampler steps MuJoCo exactly as a hand-written loop does."""
+    pol = controllers(task)
+    traj = LockstepSampler().sample(task, pol, task.train_conditions, 2, jax.random.PRNGKey(3))
+    cond = task.train_conditions[1]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    task.reset(model, data, cond)
+    for t in range(task.T - 1):
+        data.ctrl[:] = traj.U[1, 0, t]
+        for _ in range(task.frame_skip):
+            mujoco.mj_step(model, data)
+    mujoco.mj_forward(model, data)
+    x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+    np.testing.assert_allclose(traj.X[1, 0, -1], x, rtol=1e-10, atol=1e-12)
+
+
+def test_exploding_controller_is_flagged_not_crashed(task):
+    pol = controllers(task, gain=-1e7, var=1e6)  # positive feedback with enormous torques
+    traj = LockstepSampler().sample(task, pol, task.train_conditions, 3, jax.random.PRNGKey(0))
+    assert traj.diverged.all()
+    assert np.all(np.isfinite(traj.X))
+
+
+def test_unknown_backend_is_a_clear_error():
+    with pytest.raises(ValueError, match="valid: lockstep"):
+        make_sampler(SamplerConfig(backend="ray"))  # type: ignore[arg-type]
+
+
+def test_cost_terms_sum_to_total_and_match_mujoco(task):
+    rng = np.random.default_rng(0)
+    cond = task.train_conditions[0]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    for t in (0, 17, task.T - 1):
+        task.reset(model, data, cond)
+        data.qpos[:] = rng.uniform(-2, 2, 2)
+        data.qvel[:] = rng.normal(size=2)
+        mujoco.mj_forward(model, data)
+        x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+        u = rng.normal(size=task.dU)
+        terms = task.cost_terms(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t))
+        assert set(terms) == {"action", "distance"}
+        np.testing.assert_allclose(sum(terms.values()), task.cost(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t)))
+        # NumPy recomputation from MuJoCo's own fingertip position.
+        d = data.site("fingertip").xpos[:2] - np.asarray(cond.goal)
+        c = task.config
+        w = c.wp_final if t == task.T - 1 else 1.0
+        dist = c.wp * w * (0.5 * c.l2 * d @ d + c.l1 * np.sqrt(c.alpha + d @ d))
+        np.testing.assert_allclose(terms["distance"], dist, rtol=1e-10)
+        np.testing.assert_allclose(terms["action"], c.wu * u @ u, rtol=1e-12)
+
+
+def test_metric_is_final_distance(task):
+    X = np.zeros((2, task.T, task.dX))
+    X[0, -1, 4:6] = [0.03, 0.04]
+    X[1, 10, 4:6] = [1.0, 1.0]  # only the final step counts
+    np.testing.assert_allclose(task.metric(X, np.zeros((2, task.T, task.dU)), task.train_conditions[0]), [0.05, 0.0])
+
+
+def test_task_registry_and_conditions(task):
+    assert tasks.resolve("reacher2d") == "reacher2d-v0" == task.id
+    with pytest.raises(tasks.UnknownTaskError, match="valid tasks: reacher2d-v0"):
+        tasks.make("peg9d")
+    train_goals = {c.goal for c in task.train_conditions}
+    assert len(train_goals) >= 2 and train_goals.isdisjoint({c.goal for c in task.test_conditions})
+    d = task.describe()
+    assert (d["dX"], d["dU"], d["T"]) == (8, 2, 50) and d["dt"] == pytest.approx(0.05)

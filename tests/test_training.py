@@ -1,0 +1,77 @@
+"""End-to-end: learning on reacher2d, determinism, exact resume, run files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from policysearch import checkpoint
+from policysearch.run import COLUMNS, TrainConfig, metric_columns_equal, read_metrics, train
+
+
+def test_lqr_reaches_every_target_within_10_iterations(reacher_run):
+    rows = read_metrics(reacher_run / "metrics.csv")
+    assert len(rows) == 10
+    # 5 samples per condition per iteration, 2 conditions.
+    assert [int(r["samples"]) for r in rows] == [10 * (i + 1) for i in range(10)]
+    last = rows[-1]
+    for m in range(2):
+        assert float(last[f"cond{m}/metric"]) < 0.05, last
+    # The cost went down by a large factor.
+    assert float(last["cost"]) < 0.3 * float(rows[0]["cost"])
+
+
+def test_run_directory_contents(reacher_run):
+    cfg = json.loads((reacher_run / "config.json").read_text())
+    assert cfg["task"] == "reacher2d-v0" and cfg["lqr"]["samples"] == 5
+    header = list(read_metrics(reacher_run / "metrics.csv")[0])
+    assert tuple(header[: len(COLUMNS)]) == COLUMNS
+    assert (reacher_run / "learning_curve.png").stat().st_size > 10_000
+    assert checkpoint.exists(reacher_run / "checkpoint")
+
+
+def test_same_seed_gives_identical_metrics(reacher_run, tmp_path):
+    train(TrainConfig(iterations=3, seed=0, out=tmp_path / "again"))
+    a = read_metrics(reacher_run / "metrics.csv")[:3]
+    b = read_metrics(tmp_path / "again" / "metrics.csv")
+    assert metric_columns_equal(a, b)
+    train(TrainConfig(iterations=3, seed=1, out=tmp_path / "other"))
+    c = read_metrics(tmp_path / "other" / "metrics.csv")
+    assert not metric_columns_equal(a, c)
+
+
+def test_killed_run_resumes_exactly(reacher_run, tmp_path):
+    out = tmp_path / "resumed"
+    train(TrainConfig(iterations=2, seed=0, out=out))
+    # A run killed after iteration 2 may have written a partial row for iteration 3:
+    with open(out / "metrics.csv", "a") as fh:
+        fh.write("3,30,1500,1.0,999,999\n")
+    train(TrainConfig(iterations=4, seed=0, out=out))
+    a = read_metrics(reacher_run / "metrics.csv")[:4]
+    b = read_metrics(out / "metrics.csv")
+    assert metric_columns_equal(a, b)
+    assert float(b[-1]["wall_s"]) > float(b[1]["wall_s"])
+
+
+def test_resume_refuses_a_different_configuration(tmp_path):
+    out = tmp_path / "run"
+    train(TrainConfig(iterations=1, seed=0, out=out))
+    with pytest.raises(ValueError, match="different configuration"):
+        train(TrainConfig(iterations=2, seed=5, out=out))
+
+
+def test_checkpoint_roundtrip_is_exact(reacher_run):
+    from policysearch import tasks
+    from policysearch.algos import trajopt
+    import jax
+
+    task = tasks.make("reacher2d")
+    template = trajopt.init(trajopt.LQRConfig(), task, jax.random.PRNGKey(123))
+    state, meta = checkpoint.load(reacher_run / "checkpoint", template)
+    assert int(state.iteration) == 10 and meta["iteration"] == 10
+    checkpoint.save(reacher_run / "copy", state, meta)
+    again, _ = checkpoint.load(reacher_run / "copy", template)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    with np.load(reacher_run / "checkpoint.npz", allow_pickle=False) as z:
+        assert "ctrl.K" in z and z["ctrl.K"].shape == (2, task.T, task.dU, task.dX)

@@ -1,0 +1,64 @@
+"""The lqr algorithm's handling of bad iterations, and its config checks."""
+
+import jax
+import numpy as np
+import pytest
+
+from policysearch import lqr, tasks
+from policysearch.algos import trajopt
+from policysearch.sampler import LockstepSampler, Trajectories
+
+
+@pytest.fixture(scope="module")
+def setup():
+    task = tasks.make("reacher2d")
+    cfg = trajopt.LQRConfig()
+    state = trajopt.init(cfg, task, jax.random.PRNGKey(0))
+    traj = LockstepSampler().sample(task, trajopt.policy(state), task.train_conditions, cfg.samples, jax.random.PRNGKey(1))
+    return task, cfg, state, traj
+
+
+def test_step_uses_the_kl_budget(setup):
+    task, cfg, state, traj = setup
+    new, metrics = trajopt.step(cfg, task, state, traj)
+    eps = cfg.kl_step * 1.0 * task.T
+    for m in range(2):
+        assert abs(metrics[f"cond{m}/kl"] - eps) < 0.1 * eps
+    assert int(new.iteration) == 1 and int(new.samples) == 10 and bool(new.has_prev.all())
+    assert metrics["events"] == ""
+
+
+def test_diverged_rollouts_reject_the_update_and_shrink_the_step(setup):
+    task, cfg, state, traj = setup
+    s1, _ = trajopt.step(cfg, task, state, traj)
+    X = traj.X.copy()
+    X[1, 2, 20:] = np.nan  # condition 1 blew up
+    bad = Trajectories(X, traj.U, np.array([[False] * 5, [False, False, True, False, False]]))
+    s2, metrics = trajopt.step(cfg, task, s1, bad)
+    assert metrics["events"] == "cond1:diverged"
+    assert float(s2.step_mult[1]) == pytest.approx(cfg.reject_shrink * float(s1.step_mult[1]))
+    # Condition 1's controller was recomputed from the last accepted model with the smaller step ...
+    prev = jax.tree.map(lambda a: a[1], s1.prev_ctrl)
+    new = jax.tree.map(lambda a: a[1], s2.ctrl)
+    dyn = jax.tree.map(lambda a: a[1], s1.prev_dyn)
+    eps = cfg.kl_step * float(s2.step_mult[1]) * task.T
+    assert abs(float(lqr.trajectory_kl(new, prev, dyn)) - eps) < 0.1 * eps
+    # ... while condition 0 was updated as usual, and nothing is NaN.
+    assert not np.allclose(s2.ctrl.K[0], s1.ctrl.K[0])
+    assert all(np.all(np.isfinite(a)) for a in jax.tree.leaves(s2))
+
+
+@pytest.mark.parametrize(
+    "field,value,allowed",
+    [("samples", 1, ">= 2"), ("kl_step", 0.0, "> 0"), ("prior", "gp", "gmm, none"), ("reject_shrink", 1.5, "in (0, 1)")],
+)
+def test_config_rejects_out_of_range_values(field, value, allowed):
+    with pytest.raises(ValueError, match=f"lqr.{field}=.*allowed: {allowed}".replace("(", r"\(").replace(")", r"\)")):
+        trajopt.LQRConfig(**{field: value})
+
+
+def test_no_prior_variant_runs(setup):
+    task, _, state, traj = setup
+    cfg = trajopt.LQRConfig(prior="none")
+    new, metrics = trajopt.step(cfg, task, state, traj)
+    assert np.isfinite(metrics["kl"]) and metrics["time/gmm_s"] == 0.0
