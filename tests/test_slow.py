@@ -1,0 +1,24 @@
+"""Slow learning regressions: run by `make benchmark` (pytest -m slow), not by CI."""
+
+import pytest
+
+from policysearch.run import TrainConfig, read_metrics, train
+from policysearch.algos.trajopt import LQRConfig
+
+
+@pytest.mark.slow
+def test_lqr_without_prior_reaches_targets_with_20_samples(tmp_path):
+    """The paper's setting without the GMM: 20 samples per iteration."""
+    out = tmp_path / "noprior"
+    train(TrainConfig(iterations=10, seed=0, out=out, lqr=LQRConfig(prior="none", samples=20)))
+    last = read_metrics(out / "metrics.csv")[-1]
+    assert float(last["cond0/metric"]) < 0.05 and float(last["cond1/metric"]) < 0.05, last
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_lqr_with_gmm_prior_is_robust_across_seeds(tmp_path, seed):
+    out = tmp_path / f"seed{seed}"
+    train(TrainConfig(iterations=10, seed=seed, out=out))
+    last = read_metrics(out / "metrics.csv")[-1]
+    assert float(last["cond0/metric"]) < 0.05 and float(last["cond1/metric"]) < 0.05, last
