@@ -108,6 +108,8 @@ class LQRState(NamedTuple):
     buf_X: jax.Array  # [M, B, T, dX] recent trajectories for the GMM
     buf_U: jax.Array  # [M, B, T, dU]
     buf_count: jax.Array  # [M] int, valid rows of the buffer (newest last)
+    gmm: gmm.GMM  # [M, max_clusters, ...] last GMM per condition (first gmm_k rows used), for warm starts
+    gmm_k: jax.Array  # [M] int, clusters of the last GMM (0: none yet)
 
 
 def _stack(items):
@@ -160,6 +162,9 @@ def init(config: LQRConfig, task: Task, key: jax.Array, split: str = "train") ->
         buf_X=zeros(B, T, dX),
         buf_U=zeros(B, T, dU),
         buf_count=jnp.zeros(M, jnp.int32),
+        gmm=gmm.GMM(zeros(config.max_clusters), zeros(config.max_clusters, 2 * dX + dU),
+                    zeros(config.max_clusters, 2 * dX + dU, 2 * dX + dU)),
+        gmm_k=jnp.zeros(M, jnp.int32),
     )
 
 
@@ -174,16 +179,27 @@ def _push(buf: jax.Array, new: jax.Array) -> jax.Array:
     return jnp.concatenate([buf, new])[-B:]
 
 
-def _prior(config: LQRConfig, key, bX, bU, count, X, U) -> tuple[NIWPrior | None, int]:
-    """GMM prior from the buffer of recent trajectories (rows B - count .. B-1 valid)."""
+def _prior(config: LQRConfig, key, bX, bU, count, X, U, last: gmm.GMM, last_k: int):
+    """GMM prior from the buffer of recent trajectories (rows B - count .. B-1 valid).
+
+    EM warm-starts from the last iteration's mixture when the cluster count is
+    unchanged (as the reference code does). Returns (prior, mixture padded to
+    max_clusters, K).
+    """
     B, T = bX.shape[:2]
     points = gmm.transitions(bX, bU)  # [B*(T-1), Dp]
     valid = (jnp.arange(B) >= B - count).astype(points.dtype)
     weights = jnp.repeat(valid, T - 1)
     n_points = int(count) * (T - 1)
     K = gmm.num_clusters(n_points, config.max_clusters, config.min_samples_per_cluster)
-    mix, _ = gmm.fit(key, points, K, weights=weights, max_iters=config.gmm_iters)
-    return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), K
+    init = jax.tree.map(lambda a: a[:K], last) if K == last_k else None
+    mix, _ = gmm.fit(key, points, K, weights=weights, init=init, max_iters=config.gmm_iters)
+    pad = config.max_clusters - K
+    padded = gmm.GMM(
+        jnp.pad(mix.log_weights, (0, pad)), jnp.pad(mix.mu, ((0, pad), (0, 0))),
+        jnp.pad(mix.sigma, ((0, pad), (0, 0), (0, 0))),
+    )
+    return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), padded, K
 
 
 def _mean_finite(values) -> float:
@@ -232,7 +248,9 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
         prior = None
         if config.prior == "gmm":
             t0 = time.perf_counter()
-            prior, _ = _prior(config, cond_keys[m], bX, bU, count, X, U)
+            last = jax.tree.map(lambda a: a[m], state.gmm)
+            prior, mix, K = _prior(config, cond_keys[m], bX, bU, count, X, U, last, int(state.gmm_k[m]))
+            state = state._replace(gmm=_set(state.gmm, m, mix), gmm_k=state.gmm_k.at[m].set(K))
             jax.block_until_ready(prior)
             times["gmm"] += time.perf_counter() - t0
         t1 = time.perf_counter()
