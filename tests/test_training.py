@@ -75,3 +75,27 @@ def test_checkpoint_roundtrip_is_exact(reacher_run):
         np.testing.assert_array_equal(a, b)
     with np.load(reacher_run / "checkpoint.npz", allow_pickle=False) as z:
         assert "ctrl.K" in z and z["ctrl.K"].shape == (2, task.T, task.dU, task.dX)
+
+
+def test_impossible_pd_repair_stops_with_condition_and_step_and_saves_state(tmp_path, monkeypatch):
+    from policysearch import lqr
+    from policysearch.algos import trajopt
+    from policysearch.run import RunError
+
+    real = lqr.kl_constrained_update
+    calls = {"n": 0}
+
+    def failing_on_second_iteration(cost, dyn, prev, eta0, epsilon, cfg=lqr.DualConfig()):
+        calls["n"] += 1
+        upd = real(cost, dyn, prev, eta0, epsilon)
+        if calls["n"] > 2:  # two conditions per iteration: fail in iteration 2
+            upd = upd._replace(pd_failed=np.bool_(True), converged=np.bool_(False), fail_t=np.int64(7))
+        return upd
+
+    monkeypatch.setattr(trajopt.lqr, "kl_constrained_update", failing_on_second_iteration)
+    out = tmp_path / "run"
+    with pytest.raises(RunError, match=r"condition 0 \(train0\).*time step 7"):
+        train(TrainConfig(iterations=3, seed=0, out=out))
+    state_meta = json.loads((out / "checkpoint.json").read_text())
+    assert state_meta["iteration"] == 1
+    assert len(read_metrics(out / "metrics.csv")) == 1
