@@ -8,7 +8,11 @@ Importing the package enables JAX's 64-bit mode: the LQR's Riccati recursion and
 the dynamics fits need float64. Networks that want float32 ask for it explicitly.
 """
 
-import jax
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a screen
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -19,7 +19,7 @@ import tyro
 from rich.console import Console
 from rich.table import Table
 
-USAGE = "usage: policysearch {train,tasks,algos} [--help]"
+USAGE = "usage: policysearch {train,render,tasks,algos} [--help]"
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3
 
@@ -60,7 +60,8 @@ def _one_line(text: str) -> str:
     text = re.sub(r"[╭╮╰╯│─┬┴├┤]", " ", text)
     text = re.sub(r"-{4,}", " ", text.split("Argument helptext:")[0])
     parts = [p.strip() for p in text.splitlines() if p.strip() and "For full helptext" not in p]
-    return " ".join(" ".join(parts).split())
+    line = " ".join(" ".join(parts).split())
+    return re.sub(r"^Value error (Error parsing (?!--)[\w.-]+: )?", "", line)
 
 
 def _parse(cls, args: list[str], prog: str):
@@ -78,33 +79,52 @@ def _parse(cls, args: list[str], prog: str):
         _fail(str(e))
 
 
-def _train(args: list[str]) -> None:
-    from policysearch import algos, tasks
-    from policysearch.run import RunError, TrainConfig, train
-
-    _check_flags(args, TrainConfig)
-    out = io.StringIO()
+def _config(cls, args: list[str], prog: str):
+    """Parses a command's config dataclass; None after printing --help."""
+    _check_flags(args, cls)
     if any(a in ("-h", "--help") for a in args):
-        tyro.cli(TrainConfig, args=args, prog="policysearch train")
-        return
+        tyro.cli(cls, args=args, prog=prog)
+        return None
+    out = io.StringIO()
     with redirect_stdout(out):
-        cfg = _parse(TrainConfig, args, "policysearch train")
+        cfg = _parse(cls, args, prog)
     sys.stdout.write(out.getvalue())
+    return cfg
+
+
+def _run_guarded(fn, cfg, resume_hint: str | None = None) -> None:
+    """Runs a command, turning its errors into one line and an exit code."""
+    from policysearch import tasks
+    from policysearch.run import RunError
+
     try:
-        tasks.resolve(cfg.task)
-        algos.get(cfg.algo)
-    except ValueError as e:
-        _fail(str(e))
-    try:
-        train(cfg)
+        fn(cfg)
     except RunError as e:
         _fail(str(e), EXIT_RUN_FAILED)
     except (ValueError, tasks.ModelError) as e:
         _fail(str(e))
+    except RuntimeError as e:  # e.g. no OpenGL context for rendering
+        _fail(str(e), EXIT_RUN_FAILED)
     except KeyboardInterrupt:
-        print(f"interrupted; the last completed iteration is saved in {cfg.out}; rerun the same command to resume",
-              file=sys.stderr)
+        print(resume_hint or "interrupted", file=sys.stderr)
         sys.exit(130)
+
+
+def _train(args: list[str]) -> None:
+    from policysearch.run import TrainConfig, train
+
+    cfg = _config(TrainConfig, args, "policysearch train")
+    if cfg is not None:
+        hint = f"interrupted; the last completed iteration is saved in {cfg.out}; rerun the same command to resume"
+        _run_guarded(train, cfg, hint)
+
+
+def _render(args: list[str]) -> None:
+    from policysearch.run import RenderConfig, render
+
+    cfg = _config(RenderConfig, args, "policysearch render")
+    if cfg is not None:
+        _run_guarded(render, cfg)
 
 
 def _tasks(args: list[str]) -> None:
@@ -136,7 +156,7 @@ def _algos(args: list[str]) -> None:
     Console().print(table)
 
 
-COMMANDS = {"train": _train, "tasks": _tasks, "algos": _algos}
+COMMANDS = {"train": _train, "render": _render, "tasks": _tasks, "algos": _algos}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -144,6 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)
         print("  train   train a controller (policysearch train --help)")
+        print("  render  render rollouts of a run to .mp4/.gif (policysearch render --help)")
         print("  tasks   list the tasks with their dimensions")
         print("  algos   list the algorithms")
         sys.exit(0 if argv else EXIT_BAD_INPUT)

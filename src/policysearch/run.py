@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -49,6 +50,74 @@ class TrainConfig:
     def __post_init__(self):
         if self.iterations < 1:
             raise ValueError(f"iterations={self.iterations} is out of range; allowed: >= 1")
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """Rebuilds a TrainConfig from its config.json."""
+    kwargs = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in d:
+            continue
+        default = f.default
+        if dataclasses.is_dataclass(default):
+            kwargs[f.name] = type(default)(**d[f.name])
+        elif f.name == "out":
+            kwargs[f.name] = Path(d[f.name])
+        else:
+            kwargs[f.name] = d[f.name]
+    return TrainConfig(**kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """Render one rollout per condition of a run's controllers (or of the initial ones) to a video."""
+
+    out: Path  # video file, .mp4 or .gif
+    task: str | None = None  # task id; default: the run's task, else reacher2d
+    run: Path | None = None  # run directory whose last checkpoint to render; None: the initial controllers
+    seed: int = 0  # seeds the rollouts' noise
+    width: int = 320  # pixels per condition
+    height: int = 240
+
+    def __post_init__(self):
+        if Path(self.out).suffix not in (".mp4", ".gif"):
+            raise ValueError(f"out={str(self.out)!r} has an unsupported format; allowed: .mp4, .gif")
+        if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
+            raise ValueError(f"width x height = {self.width} x {self.height} is out of range; allowed: 16 .. 4096")
+
+
+def render(cfg: RenderConfig, console: Console | None = None) -> Path:
+    """Samples one recorded rollout per training condition and writes the video."""
+    from policysearch import render as rendering
+
+    console = console or Console()
+    if cfg.run is not None:
+        run_dir = Path(cfg.run)
+        if not (run_dir / "config.json").is_file() or not checkpoint.exists(run_dir / "checkpoint"):
+            raise ValueError(f"run={str(run_dir)!r} is not a run directory (needs config.json and checkpoint.npz)")
+        train_cfg = config_from_dict(json.loads((run_dir / "config.json").read_text()))
+        if cfg.task is not None and tasks.resolve(cfg.task) != tasks.resolve(train_cfg.task):
+            raise ValueError(f"task={cfg.task!r} differs from the run's task {train_cfg.task!r}")
+    else:
+        train_cfg = TrainConfig(task=cfg.task or "reacher2d")
+    task = tasks.make(train_cfg.task)
+    algo = algos.get(train_cfg.algo)
+    algo_cfg = getattr(train_cfg, train_cfg.algo)
+    state = algo.init(algo_cfg, task, jax.random.PRNGKey(train_cfg.seed))
+    label = "initial controllers"
+    if cfg.run is not None:
+        state, meta = checkpoint.load(Path(cfg.run) / "checkpoint", state)
+        label = f"iteration {meta['iteration']}"
+    conds = task.train_conditions
+    traj = make_sampler(train_cfg.sampler).sample(
+        task, algo.policy(state), conds, 1, jax.random.PRNGKey(cfg.seed), record=True
+    )
+    video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
+    path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
+    metric = np.mean([task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds)])
+    console.print(f"wrote {path}: {task.id}, {label}, {len(conds)} conditions, {video.shape[0]} frames, "
+                  f"{task.metric_name} {metric:.4g}")
+    return path
 
 
 class RunError(RuntimeError):

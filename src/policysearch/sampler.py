@@ -34,6 +34,7 @@ class Trajectories(NamedTuple):
     X: np.ndarray  # [M, N, T, dX] states
     U: np.ndarray  # [M, N, T, dU] commanded actions
     diverged: np.ndarray  # [M, N] bool: non-finite or exploding state, or MuJoCo instability
+    physics: np.ndarray | None = None  # [M, N, T, nstate] full physics states (record=True only)
 
     @property
     def num_rollouts(self) -> int:
@@ -47,8 +48,10 @@ class Policy(Protocol):
 
 class Sampler(Protocol):
     def sample(
-        self, task: Task, policy: Policy, conditions: Sequence[Condition], n: int, key: jax.Array
-    ) -> Trajectories: ...
+        self, task: Task, policy: Policy, conditions: Sequence[Condition], n: int, key: jax.Array,
+        record: bool = False,
+    ) -> Trajectories:
+        """n rollouts per condition; record=True also keeps MuJoCo's full physics state per step."""
 
 
 class LinearGaussianPolicy:
@@ -92,8 +95,9 @@ class LockstepSampler:
             pool.append(mujoco.MjData(model))
         return pool[:count]
 
-    def sample(self, task, policy, conditions, n, key) -> Trajectories:
+    def sample(self, task, policy, conditions, n, key, record=False) -> Trajectories:
         M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         noise = np.asarray(jax.random.normal(key, (M, n, T, dU)))
         models = [task.model(c) for c in conditions]
         datas = [self._data(m, n) for m in models]
@@ -105,6 +109,13 @@ class LockstepSampler:
         X = np.zeros((M, n, T, dX))
         U = np.zeros((M, n, T, dU))
         alive = np.ones((M, n), bool)
+        physics = None
+        if record:
+            physics = np.zeros((M, n, T, mujoco.mj_stateSize(models[0], spec)))
+
+        def read_physics(t):
+            for idx, (model, d) in enumerate(jobs):
+                mujoco.mj_getState(model, d, physics[idx // n, idx % n, t], spec)
         bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
         def read_state() -> np.ndarray:
@@ -129,6 +140,8 @@ class LockstepSampler:
             ok = np.all(np.isfinite(x), -1) & np.all(np.abs(x) < task.max_abs_state, -1)
             alive &= ok
             X[:, :, t] = np.where(alive[..., None], x, X[:, :, max(t - 1, 0)])
+            if record:
+                read_physics(t)
             if t == T - 1:
                 break
             u = policy(t, X[:, :, t], noise[:, :, t])
@@ -145,7 +158,7 @@ class LockstepSampler:
             x = read_state()
         u = policy(T - 1, X[:, :, T - 1], noise[:, :, T - 1])
         U[:, :, T - 1] = np.where(alive[..., None], u, 0.0)
-        return Trajectories(X, U, ~alive)
+        return Trajectories(X, U, ~alive, physics)
 
 
 def make_sampler(config: SamplerConfig) -> Sampler:

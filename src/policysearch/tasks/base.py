@@ -61,6 +61,7 @@ class Task(abc.ABC):
     version: ClassVar[int]
     metric_name: ClassVar[str]  # e.g. "final distance to target"
     metric_lower_is_better: ClassVar[bool] = True
+    camera: ClassVar[str | None] = None  # MJCF camera used for rendering (None: the free camera)
 
     # ----- set by subclasses' __init__ -----
     T: int  # time steps per episode

@@ -40,6 +40,7 @@ class Reacher2D(Task):
     name = "reacher2d"
     version = 0
     metric_name = "final distance to target"
+    camera = "top"
 
     def __init__(self, config: Reacher2DConfig = Reacher2DConfig()):
         self.config = config

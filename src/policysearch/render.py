@@ -1,0 +1,91 @@
+"""Offscreen rendering of rollouts to MP4 or GIF.
+
+Rollouts are sampled with `record=True`, which keeps MuJoCo's full physics state
+at every control step; each frame restores that state, applies the condition's
+goal (e.g. the target marker) and renders the task's camera. Conditions are
+tiled side by side in one video, played in real time (1 / task.dt frames per
+second).
+
+Rendering needs an OpenGL context without a screen: MUJOCO_GL=egl (the default
+set on import of policysearch) or MUJOCO_GL=osmesa.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from policysearch.sampler import Trajectories
+from policysearch.tasks.base import Condition, Task
+
+FORMATS = (".mp4", ".gif")
+
+
+class RenderError(RuntimeError):
+    pass
+
+
+def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # context creation failures come as various types
+        gl = os.environ.get("MUJOCO_GL", "(unset)")
+        raise RenderError(
+            f"offscreen rendering failed with MUJOCO_GL={gl}: {str(e).splitlines()[0]}; "
+            "install EGL (Debian: libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa (libosmesa6)"
+        ) from None
+
+
+def frames(
+    task: Task,
+    traj: Trajectories,
+    conditions: Sequence[Condition],
+    sample: int = 0,
+    width: int = 320,
+    height: int = 240,
+) -> np.ndarray:
+    """Frames [T, height, width * M, 3] (uint8) of rollout `sample` of each condition."""
+    if traj.physics is None:
+        raise ValueError("trajectories carry no physics states; sample them with record=True")
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    tiles = []
+    for m, cond in enumerate(conditions):
+        model = task.model(cond)
+        data = mujoco.MjData(model)
+        task.reset(model, data, cond)
+        renderer = _renderer(model, height, width)
+        seq = []
+        for t in range(traj.physics.shape[2]):
+            mujoco.mj_setState(model, data, traj.physics[m, sample, t], spec)
+            task.apply_goal(model, data, cond)
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=task.camera)
+            seq.append(renderer.render().copy())
+        renderer.close()
+        tiles.append(np.stack(seq))
+    return np.concatenate(tiles, axis=2)
+
+
+def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
+    """Writes frames [T, H, W, 3] to .mp4 (H.264 via imageio-ffmpeg) or .gif."""
+    import warnings
+
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    if path.suffix not in FORMATS:
+        raise ValueError(f"unsupported video format {path.suffix or '(none)'!r}; valid: {', '.join(FORMATS)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".gif":
+        imageio.mimsave(path, list(video), duration=1000.0 / fps, loop=0)
+    else:
+        # H.264 wants even sizes.
+        H, W = video.shape[1] // 2 * 2, video.shape[2] // 2 * 2
+        with warnings.catch_warnings():  # ffmpeg runs as a subprocess: JAX's fork warning does not apply
+            warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+            imageio.mimsave(path, list(video[:, :H, :W]), fps=fps, macro_block_size=1)
+    return path

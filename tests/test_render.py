@@ -1,0 +1,61 @@
+"""Recorded physics states replay a rollout exactly, and runs render to video."""
+
+import imageio.v2 as imageio
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from policysearch import render as rendering
+from policysearch import tasks
+from policysearch.algos import trajopt
+from policysearch.run import RenderConfig, render
+from policysearch.sampler import LockstepSampler
+
+
+def test_recorded_states_reproduce_the_rollout():
+    task = tasks.make("reacher2d")
+    state = trajopt.init(trajopt.LQRConfig(), task, jax.random.PRNGKey(0))
+    conds = task.train_conditions
+    traj = LockstepSampler().sample(task, trajopt.policy(state), conds, 2, jax.random.PRNGKey(4), record=True)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    for m, cond in enumerate(conds):
+        model = task.model(cond)
+        data = mujoco.MjData(model)
+        task.reset(model, data, cond)
+        for t in (0, 13, task.T - 1):
+            mujoco.mj_setState(model, data, traj.physics[m, 1, t], spec)
+            mujoco.mj_forward(model, data)
+            x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+            np.testing.assert_allclose(x, traj.X[m, 1, t], rtol=1e-12, atol=1e-12)
+        # Restoring a mid-rollout state and re-applying the recorded actions reproduces the rest.
+        mujoco.mj_setState(model, data, traj.physics[m, 1, 20], spec)
+        for t in range(20, task.T - 1):
+            data.ctrl[:] = traj.U[m, 1, t]
+            mujoco.mj_step(model, data, nstep=task.frame_skip)
+        mujoco.mj_forward(model, data)
+        x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+        np.testing.assert_allclose(x, traj.X[m, 1, -1], rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_render_a_run_to_video(reacher_run, tmp_path, suffix):
+    path = render(RenderConfig(out=tmp_path / f"video{suffix}", run=reacher_run, width=64, height=48))
+    frames = np.stack([f for f in imageio.get_reader(path)])  # (list() trips on nframes=inf for mp4)
+    task = tasks.make("reacher2d")
+    assert frames.shape[0] == task.T and frames.shape[1:3] == (48, 128)  # two conditions side by side
+    assert frames[0].std() > 5 and np.abs(frames[0].astype(float) - frames[-1]).mean() > 0.5  # the arm moved
+
+
+def test_render_rejects_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="allowed: .mp4, .gif"):
+        RenderConfig(out=tmp_path / "v.avi")
+    with pytest.raises(ValueError, match="not a run directory"):
+        render(RenderConfig(out=tmp_path / "v.gif", run=tmp_path))
+    with pytest.raises(ValueError, match="record=True"):
+        task = tasks.make("reacher2d")
+        traj = LockstepSampler().sample(
+            task, trajopt.policy(trajopt.init(trajopt.LQRConfig(), task, jax.random.PRNGKey(0))),
+            task.train_conditions, 1, jax.random.PRNGKey(0),
+        )
+        rendering.frames(task, traj, task.train_conditions)
