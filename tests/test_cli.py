@@ -26,7 +26,7 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--lqr.samples", "1"], "lqr.samples=1 is out of range; allowed: >= 2"),
         (["train", "--iterations", "0"], "iterations=0 is out of range"),
         (["train", "--lqr.prior", "gp"], "Expected one of ('gmm', 'none')"),
-        (["frobnicate"], "valid commands: train, tasks, algos"),
+        (["frobnicate"], "valid commands: train, render, tasks, algos"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):

@@ -146,10 +146,12 @@ def _same_run(a: dict, b: dict) -> bool:
     return {k: v for k, v in a.items() if k not in ignore} == {k: v for k, v in b.items() if k not in ignore}
 
 
-def _columns(num_conditions: int) -> list[str]:
+def _columns(task: tasks.Task) -> list[str]:
     per_cond = ("cost", "metric", "eta", "step_mult", "kl", "dual_iters")
     timing = ("time/sample_s", "time/gmm_s", "time/dynamics_s", "time/traj_s")
-    return list(COLUMNS) + list(timing) + [f"cond{m}/{k}" for m in range(num_conditions) for k in per_cond]
+    extras = [f"extra/{k}" for k in task.extra_metric_names]
+    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in per_cond]
+    return list(COLUMNS) + extras + list(timing) + conds
 
 
 def read_metrics(path: Path) -> list[dict]:
@@ -181,7 +183,7 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     ckpt = out / "checkpoint"
     metrics_path = out / "metrics.csv"
     conditions = task.train_conditions
-    columns = _columns(len(conditions))
+    columns = _columns(task)
 
     state = algo.init(algo_cfg, task, jax.random.PRNGKey(cfg.seed))
     wall = 0.0

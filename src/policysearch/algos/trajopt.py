@@ -228,12 +228,15 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
     times = dict(dynamics=0.0, gmm=0.0, traj=0.0)
     out = {f"cond{m}/{k}": np.nan for m in range(M) for k in ("cost", "metric", "eta", "step_mult", "kl", "dual_iters")}
     events = []
+    extras: dict[str, list[float]] = {}
 
     for m in range(M):
         X, U = jnp.asarray(traj.X[m]), jnp.asarray(traj.U[m])
         sample_cost = np.asarray(costs.evaluate(task.cost, X, U)).sum(-1)  # [N]
         out[f"cond{m}/cost"] = float(np.mean(sample_cost))
         out[f"cond{m}/metric"] = float(np.mean(task.metric(traj.X[m], traj.U[m], conds[m])))
+        for name, values in task.metric_extras(traj.X[m], traj.U[m], conds[m]).items():
+            extras.setdefault(f"extra/{name}", []).append(float(np.mean(values)))
         ctrl_m = _index(state.ctrl, m)
 
         if traj.diverged[m].any() or not np.all(np.isfinite(sample_cost)):
@@ -314,6 +317,7 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
         "step_mult": float(np.mean(state.step_mult)),
         "kl": _mean_finite([out[f"cond{m}/kl"] for m in range(M)]),
         "events": ";".join(events),
+        **{k: float(np.mean(v)) for k, v in extras.items()},
         "time/gmm_s": times["gmm"],
         "time/dynamics_s": times["dynamics"],
         "time/traj_s": times["traj"],

@@ -167,6 +167,12 @@ class Task(abc.ABC):
     def metric(self, X: np.ndarray, U: np.ndarray, condition: Condition) -> np.ndarray:
         """Headline metric of each rollout: X [N, T, dX], U [N, T, dU] -> [N]."""
 
+    extra_metric_names: ClassVar[tuple[str, ...]] = ()  # keys of metric_extras()
+
+    def metric_extras(self, X: np.ndarray, U: np.ndarray, condition: Condition) -> dict[str, np.ndarray]:
+        """Secondary per-rollout metrics named in extra_metric_names (e.g. inserted, fell), each [N]."""
+        return {}
+
     # ----- limits -----
     max_abs_state: ClassVar[float] = 1e3  # a rollout whose |x| exceeds this has diverged
 
