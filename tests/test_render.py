@@ -8,6 +8,7 @@ import pytest
 
 from policysearch import render as rendering
 from policysearch import tasks
+from policysearch.tasks.base import Physics
 from policysearch.algos import trajopt
 from policysearch.run import RenderConfig, render
 from policysearch.sampler import LockstepSampler
@@ -26,7 +27,7 @@ def test_recorded_states_reproduce_the_rollout():
         for t in (0, 13, task.T - 1):
             mujoco.mj_setState(model, data, traj.physics[m, 1, t], spec)
             mujoco.mj_forward(model, data)
-            x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+            x = task.state(Physics.of([data]), cond)[0]
             np.testing.assert_allclose(x, traj.X[m, 1, t], rtol=1e-12, atol=1e-12)
         # Restoring a mid-rollout state and re-applying the recorded actions reproduces the rest.
         mujoco.mj_setState(model, data, traj.physics[m, 1, 20], spec)
@@ -34,7 +35,7 @@ def test_recorded_states_reproduce_the_rollout():
             data.ctrl[:] = traj.U[m, 1, t]
             mujoco.mj_step(model, data, nstep=task.frame_skip)
         mujoco.mj_forward(model, data)
-        x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+        x = task.state(Physics.of([data]), cond)[0]
         np.testing.assert_allclose(x, traj.X[m, 1, -1], rtol=1e-10, atol=1e-12)
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from policysearch import lingauss, tasks
+from policysearch.tasks.base import Physics
 from policysearch.sampler import LinearGaussianPolicy, LockstepSampler, SamplerConfig, make_sampler
 
 
@@ -51,7 +52,7 @@ def test_rollout_matches_a_plain_mujoco_loop(task):
         for _ in range(task.frame_skip):
             mujoco.mj_step(model, data)
     mujoco.mj_forward(model, data)
-    x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+    x = task.state(Physics.of([data]), cond)[0]
     np.testing.assert_allclose(traj.X[1, 0, -1], x, rtol=1e-10, atol=1e-12)
 
 
@@ -77,7 +78,7 @@ def test_cost_terms_sum_to_total_and_match_mujoco(task):
         data.qpos[:] = rng.uniform(-2, 2, 2)
         data.qvel[:] = rng.normal(size=2)
         mujoco.mj_forward(model, data)
-        x = task.state(data.qpos[None], data.qvel[None], data.sensordata[None], cond)[0]
+        x = task.state(Physics.of([data]), cond)[0]
         u = rng.normal(size=task.dU)
         terms = task.cost_terms(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t))
         assert set(terms) == {"action", "distance"}

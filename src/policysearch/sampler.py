@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from policysearch.lingauss import LinearGaussian
-from policysearch.tasks.base import Condition, Task
+from policysearch.tasks.base import Condition, Physics, Task
 
 
 class Trajectories(NamedTuple):
@@ -121,11 +121,7 @@ class LockstepSampler:
         def read_state() -> np.ndarray:
             x = np.empty((M, n, dX))
             for i, c in enumerate(conditions):
-                ds = datas[i]
-                x[i] = task.state(
-                    np.stack([d.qpos for d in ds]), np.stack([d.qvel for d in ds]),
-                    np.stack([d.sensordata for d in ds]), c,
-                )
+                x[i] = task.state(Physics.of(datas[i]), c)
             return x
 
         def step(job_u):

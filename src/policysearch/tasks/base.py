@@ -21,7 +21,7 @@ import abc
 import dataclasses
 from functools import cached_property
 from importlib import resources
-from typing import ClassVar
+from typing import ClassVar, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +37,22 @@ class Condition:
     qpos: tuple[float, ...]
     qvel: tuple[float, ...]
     goal: tuple[float, ...] = ()  # task-specific, e.g. a target position
+
+
+class Physics(NamedTuple):
+    """Batched MuJoCo quantities that a task computes its state from."""
+
+    qpos: np.ndarray  # [B, nq]
+    qvel: np.ndarray  # [B, nv]
+    act: np.ndarray  # [B, na] actuator activations (muscles, filters)
+    sensordata: np.ndarray  # [B, nsensordata]
+
+    @staticmethod
+    def of(datas: Sequence[mujoco.MjData]) -> "Physics":
+        return Physics(
+            np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas]),
+            np.stack([d.act for d in datas]), np.stack([d.sensordata for d in datas]),
+        )
 
 
 class ModelError(ValueError):
@@ -127,7 +143,7 @@ class Task(abc.ABC):
         model = self.model(condition)
         data = mujoco.MjData(model)
         self.reset(model, data, condition)
-        return self.state(data.qpos[None], data.qvel[None], data.sensordata[None], condition)[0]
+        return self.state(Physics.of([data]), condition)[0]
 
     def accel_gain(self, condition: Condition) -> np.ndarray:
         """d qdd / d u [dU, dU] at the initial state: M(q0)^-1 times the actuator moments,
@@ -147,8 +163,8 @@ class Task(abc.ABC):
         """Shows the condition's goal in the scene (e.g. moves a mocap target)."""
 
     @abc.abstractmethod
-    def state(self, qpos: np.ndarray, qvel: np.ndarray, sensordata: np.ndarray, condition: Condition) -> np.ndarray:
-        """State x [B, dX] from qpos [B, nq], qvel [B, nv], sensordata [B, nsensordata]."""
+    def state(self, phys: Physics, condition: Condition) -> np.ndarray:
+        """State x [B, dX] from batched MuJoCo quantities (see Physics)."""
 
     def observation(self, x: jax.Array | np.ndarray):
         """Policy observation o = x[..., obs_idx]."""

@@ -66,10 +66,10 @@ class Reacher2D(Task):
     def apply_goal(self, model, data, condition):
         data.mocap_pos[0, :2] = condition.goal
 
-    def state(self, qpos, qvel, sensordata, condition):
+    def state(self, phys, condition):
         goal = np.asarray(condition.goal)
-        tip, tip_vel = sensordata[:, 0:2], sensordata[:, 3:5]
-        return np.concatenate([qpos, qvel, tip - goal, tip_vel], axis=1)
+        tip, tip_vel = phys.sensordata[:, 0:2], phys.sensordata[:, 3:5]
+        return np.concatenate([phys.qpos, phys.qvel, tip - goal, tip_vel], axis=1)
 
     def cost_terms(self, x: jax.Array, u: jax.Array, t: jax.Array) -> dict[str, jax.Array]:
         c = self.config
