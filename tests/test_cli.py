@@ -26,6 +26,8 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--lqr.samples", "1"], "lqr.samples=1 is out of range; allowed: >= 2"),
         (["train", "--iterations", "0"], "iterations=0 is out of range"),
         (["train", "--lqr.prior", "gp"], "Expected one of ('gmm', 'none')"),
+        (["train", "--task", "gym:CartPole-v1"], "is not a MuJoCo environment"),
+        (["render", "--out", "video.avi"], "allowed: .mp4, .gif"),
         (["frobnicate"], "valid commands: train, render, tasks, algos"),
     ],
 )

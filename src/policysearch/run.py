@@ -176,6 +176,11 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     console = console or Console()
     task = tasks.make(cfg.task)
     algo = algos.get(cfg.algo)
+    if not isinstance(task, tasks.Task):
+        raise ValueError(
+            f"algorithm {cfg.algo!r} needs a task with a differentiable cost l(x, u, t); {task.id} gives rewards "
+            f"only; valid tasks for it: {', '.join(tasks.names())}"
+        )
     algo_cfg = getattr(cfg, cfg.algo)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
