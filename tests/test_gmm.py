@@ -198,3 +198,23 @@ def test_niw_prior_of_points_far_from_every_cluster_is_finite():
 )
 def test_num_clusters(num_points, max_clusters, expected):
     assert G.num_clusters(num_points, max_clusters=max_clusters) == expected
+
+
+def test_inactive_clusters_make_a_padded_fit_equal_a_smaller_one():
+    """K = 6 slots with 3 active equals a 3-cluster fit (one compilation serves every K)."""
+    rng = np.random.default_rng(11)
+    pts = jnp.asarray(np.concatenate([rng.normal(c, 0.3, size=(80, 4)) for c in (-2.0, 0.0, 2.0)]))
+    key = jax.random.PRNGKey(5)
+    small, ll_small = G.fit(key, pts, 3)
+    active = jnp.arange(6) < 3
+    big, ll_big = G.fit(key, pts, 6, active=active)
+    np.testing.assert_allclose(ll_big, ll_small, rtol=1e-10)
+    np.testing.assert_allclose(big.mu[:3], small.mu, rtol=1e-8, atol=1e-10)
+    assert np.all(np.isneginf(np.asarray(big.log_weights[3:])))
+    np.testing.assert_allclose(G.log_likelihood(big, pts), G.log_likelihood(small, pts), rtol=1e-10)
+    X = jnp.asarray(rng.normal(size=(5, 4, 1)))
+    U = jnp.asarray(rng.normal(size=(5, 4, 2)))
+    pts2 = G.transitions(X, U)
+    mix, _ = G.fit(key, pts2, 6, active=active)
+    prior = G.niw_prior(mix, X, U, pts2.shape[0])
+    assert all(np.all(np.isfinite(a)) for a in prior)

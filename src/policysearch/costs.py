@@ -13,6 +13,7 @@ with these absolute-coordinate terms, like the fitted dynamics x' = F z + f.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -30,6 +31,7 @@ class QuadraticCost(NamedTuple):
     cc: jax.Array  # [T]
 
 
+@partial(jax.jit, static_argnums=0)
 def evaluate(cost: CostFn, X: jax.Array, U: jax.Array) -> jax.Array:
     """Cost of every sample and time step. X: [N, T, dX], U: [N, T, dU] -> [N, T]."""
     ts = jnp.arange(X.shape[1])
@@ -54,8 +56,13 @@ def _expand_one(cost: CostFn, x: jax.Array, u: jax.Array, t: jax.Array):
     return H, c, cc
 
 
+@partial(jax.jit, static_argnums=0)
 def expand(cost: CostFn, X: jax.Array, U: jax.Array) -> QuadraticCost:
-    """Sample-averaged quadratic expansion. X: [N, T, dX], U: [N, T, dU]."""
+    """Sample-averaged quadratic expansion. X: [N, T, dX], U: [N, T, dU].
+
+    `cost` is a static argument: pass the same (hashable) function each call, e.g.
+    a task's bound `cost` method, so the compiled expansion is reused.
+    """
     ts = jnp.arange(X.shape[1])
     one = lambda x, u, t: _expand_one(cost, x, u, t)  # noqa: E731
     per_t = jax.vmap(one, in_axes=(0, 0, 0))

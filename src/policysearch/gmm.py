@@ -134,22 +134,31 @@ def _weighted_moments(W: Array, points: Array) -> tuple[Array, Array, Array]:
     return Nk, mu, sigma
 
 
-def _m_step(resp: Array, points: Array, a: Array, reg: float) -> GMM:
-    """GMM from responsibilities resp [N, K], masked points [N, Dp], normalized weights a [N]."""
+def _num_active(K: int, active: Array | None):
+    return K if active is None else jnp.sum(active)
+
+
+def _m_step(resp: Array, points: Array, a: Array, reg: float, active: Array | None = None) -> GMM:
+    """GMM from responsibilities resp [N, K], masked points [N, Dp], normalized weights a [N].
+
+    Clusters with active [K] False get weight exactly zero (log weight -inf).
+    """
     K, Dp = resp.shape[-1], points.shape[-1]
     Nk, mu, sigma = _weighted_moments(a[:, None] * resp, points)
     _, mu_all, sigma_all = _weighted_moments(a[:, None], points)
-    reboot = Nk < _REBOOT_MASS / K
+    reboot = Nk < _REBOOT_MASS / _num_active(K, active)
     mu = jnp.where(reboot[:, None], mu_all, mu)
     sigma = jnp.where(reboot[:, None, None], sigma_all, sigma)
     sigma = 0.5 * (sigma + jnp.swapaxes(sigma, -1, -2)) + reg * jnp.eye(Dp)
     mass = Nk + 10 * jnp.finfo(Nk.dtype).eps
+    if active is not None:
+        mass = jnp.where(active, mass, 0.0)
     return GMM(jnp.log(mass) - jnp.log(jnp.sum(mass)), mu, sigma)
 
 
 @functools.partial(jax.jit, static_argnames=("K",))
 def init_random_assignment(
-    key: Array, points: Array, weights: Array | None, K: int, reg: float = 1e-6
+    key: Array, points: Array, weights: Array | None, K: int, reg: float = 1e-6, active: Array | None = None
 ) -> GMM:
     """Assigns every point to a uniformly random cluster and takes the clusters' moments.
 
@@ -163,11 +172,14 @@ def init_random_assignment(
       weights: [N] nonnegative data weights or None for all ones.
       K: number of clusters.
       reg: added to each covariance's diagonal.
+      active: [K] bool, the clusters in use (the first sum(active) of them; None: all). Padding
+        K to a fixed maximum this way lets one compilation serve every cluster count.
     """
     points, a = _prepare(points, weights)
     rows = jnp.arange(points.shape[0])
-    labels = jax.vmap(lambda n: jax.random.randint(jax.random.fold_in(key, n), (), 0, K))(rows)
-    return _m_step(jax.nn.one_hot(labels, K, dtype=points.dtype), points, a, reg)
+    n = _num_active(K, active)
+    labels = jax.vmap(lambda i: jax.random.randint(jax.random.fold_in(key, i), (), 0, n))(rows)
+    return _m_step(jax.nn.one_hot(labels, K, dtype=points.dtype), points, a, reg, active)
 
 
 @functools.partial(jax.jit, static_argnames=("K",))
@@ -180,6 +192,7 @@ def fit(
     max_iters: int = 100,
     tol: float = 1e-5,
     reg: float = 1e-6,
+    active: Array | None = None,
 ) -> tuple[GMM, Array]:
     """Fits a K-cluster GMM by EM.
 
@@ -192,13 +205,15 @@ def fit(
       max_iters: maximum number of EM iterations.
       tol: stop when the mean log-likelihood (nats per point) changes by less than this.
       reg: added to each covariance's diagonal after every M step (> 0 keeps them definite).
+      active: [K] bool mask of the clusters in use (None: all); inactive ones keep weight 0, so
+        a fit with K = max_clusters and sum(active) = k equals a k-cluster fit.
 
     Returns:
       gmm: the fitted mixture.
       ll: [] the weighted mean log-likelihood sum_n a_n log p(xi_n) of the fitted mixture.
     """
     points, a = _prepare(points, weights)
-    gmm = init_random_assignment(key, points, a, K, reg) if init is None else init
+    gmm = init_random_assignment(key, points, a, K, reg, active) if init is None else init
     assert gmm.mu.shape == (K, points.shape[-1]), (
         f"init must have mu [K={K}, Dp={points.shape[-1]}], got {gmm.mu.shape}"
     )
@@ -213,7 +228,7 @@ def fit(
 
     def body(carry):
         gmm, log_resp, _, ll, it = carry
-        gmm = _m_step(jnp.exp(log_resp), points, a, reg)
+        gmm = _m_step(jnp.exp(log_resp), points, a, reg, active)
         ll_new, log_resp = e_step(gmm)
         return gmm, log_resp, ll, ll_new, it + 1
 

@@ -182,9 +182,10 @@ def _push(buf: jax.Array, new: jax.Array) -> jax.Array:
 def _prior(config: LQRConfig, key, bX, bU, count, X, U, last: gmm.GMM, last_k: int):
     """GMM prior from the buffer of recent trajectories (rows B - count .. B-1 valid).
 
-    EM warm-starts from the last iteration's mixture when the cluster count is
-    unchanged (as the reference code does). Returns (prior, mixture padded to
-    max_clusters, K).
+    The mixture always has max_clusters slots, of which the first K are active
+    (K grows with the data as the reference code's rule says), so EM compiles
+    once. It warm-starts from the last iteration's mixture when K is unchanged,
+    as the reference code does. Returns (prior, mixture, K).
     """
     B, T = bX.shape[:2]
     points = gmm.transitions(bX, bU)  # [B*(T-1), Dp]
@@ -192,14 +193,14 @@ def _prior(config: LQRConfig, key, bX, bU, count, X, U, last: gmm.GMM, last_k: i
     weights = jnp.repeat(valid, T - 1)
     n_points = int(count) * (T - 1)
     K = gmm.num_clusters(n_points, config.max_clusters, config.min_samples_per_cluster)
-    init = jax.tree.map(lambda a: a[:K], last) if K == last_k else None
-    mix, _ = gmm.fit(key, points, K, weights=weights, init=init, max_iters=config.gmm_iters)
-    pad = config.max_clusters - K
-    padded = gmm.GMM(
-        jnp.pad(mix.log_weights, (0, pad)), jnp.pad(mix.mu, ((0, pad), (0, 0))),
-        jnp.pad(mix.sigma, ((0, pad), (0, 0), (0, 0))),
-    )
-    return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), padded, K
+    active = jnp.arange(config.max_clusters) < K
+    if K == last_k:
+        init = last
+    else:
+        init = gmm.init_random_assignment(key, points, weights, config.max_clusters, active=active)
+    mix, _ = gmm.fit(key, points, config.max_clusters, weights=weights, init=init,
+                     max_iters=config.gmm_iters, active=active)
+    return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), mix, K
 
 
 def _mean_finite(values) -> float:
