@@ -45,7 +45,8 @@ def test_diverged_rollouts_reject_the_update_and_shrink_the_step(setup):
     assert abs(float(lqr.trajectory_kl(new, prev, dyn)) - eps) < 0.1 * eps
     # ... while condition 0 was updated as usual, and nothing is NaN.
     assert not np.allclose(s2.ctrl.K[0], s1.ctrl.K[0])
-    assert all(np.all(np.isfinite(a)) for a in jax.tree.leaves(s2))
+    assert all(np.all(np.isfinite(a)) for a in jax.tree.leaves(s2._replace(gmm=None)))
+    assert not np.any(np.isnan(s2.gmm.log_weights))  # inactive GMM slots hold -inf
 
 
 @pytest.mark.parametrize(
