@@ -139,7 +139,9 @@ def _tasks(args: list[str]) -> None:
     for name in tasks.names():
         d = tasks.make(name).describe()
         table.add_row(*(f"{d[c]:g}" if isinstance(d[c], float) else str(d[c]) for c in cols))
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    console.print("Any Gymnasium MuJoCo id works as a reward-only task too: --task gym:Hopper-v5 (for reward-based algorithms).")
 
 
 def _algos(args: list[str]) -> None:

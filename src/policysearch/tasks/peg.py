@@ -133,9 +133,15 @@ class _PegTask(Task):
             [phys.qpos, phys.qvel, tip[:, ax], top[:, ax], v_tip[:, ax], v_top[:, ax]], axis=1
         )
 
+    def distance_weight(self, t: jax.Array) -> jax.Array:
+        """w_t: the reference code's ramp ((t+1)/T to the power `ramp`), times wp_final at the last step."""
+        c = self.config
+        w = ((t + 1) / self.T) ** c.ramp
+        return jnp.where(t == self.T - 1, c.wp_final, 1.0) * w
+
     def cost_terms(self, x: jax.Array, u: jax.Array, t: jax.Array) -> dict[str, jax.Array]:
         c = self.config
-        final = jnp.where(t == self.T - 1, c.wp_final, 1.0)
+        final = self.distance_weight(t)
         d = x[self.points_idx] - self.points_target
         return {
             "action": c.wu * jnp.sum(u**2),
@@ -163,6 +169,7 @@ class Peg2DConfig:
     wu: float = 1e-3  # action penalty weight, per unit torque squared
     wp: float = 1.0  # distance penalty weight
     wp_final: float = 10.0  # multiplier of the distance penalty at the last step
+    ramp: float = 0.0  # the distance penalty grows as ((t+1)/T)**ramp (0: constant, 1: linear, 2: quadratic)
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
@@ -200,6 +207,7 @@ class Peg3DConfig:
     wu: float = 1e-3  # action penalty weight, per unit torque squared
     wp: float = 1.0  # distance penalty weight
     wp_final: float = 10.0  # multiplier of the distance penalty at the last step
+    ramp: float = 0.0  # the distance penalty grows as ((t+1)/T)**ramp (0: constant, 1: linear, 2: quadratic)
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
