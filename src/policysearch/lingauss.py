@@ -65,6 +65,12 @@ def from_precision(K: jax.Array, k: jax.Array, P: jax.Array) -> LinearGaussian:
     return LinearGaussian(K, k, S, jnp.linalg.cholesky(S), P)
 
 
+def _stationary(K: np.ndarray, k: np.ndarray, S: np.ndarray, T: int) -> LinearGaussian:
+    """The same K [dU,dX], k [dU], S [dU,dU] at every one of T steps."""
+    tile = lambda a: jnp.asarray(np.broadcast_to(a, (T,) + a.shape))  # noqa: E731
+    return from_covariance(tile(K), tile(k), tile(S))
+
+
 def act(ctrl: LinearGaussian, t: int, x: jax.Array, noise: jax.Array) -> jax.Array:
     """u = K_t x + k_t + chol_S_t noise for x [..., dX], noise [..., dU] ~ N(0, I)."""
     return x @ ctrl.K[t].T + ctrl.k[t] + noise @ ctrl.chol_S[t].T
@@ -91,13 +97,7 @@ def init_pd(
     K = np.zeros((dU, dX))
     K[np.arange(dU), pos_idx] = -g
     K[np.arange(dU), vel_idx] = -g * vel_mult
-    k = -K @ x0
-    S = init_var * np.eye(dU)
-    return from_covariance(
-        jnp.asarray(np.broadcast_to(K, (T, dU, dX))),
-        jnp.asarray(np.broadcast_to(k, (T, dU))),
-        jnp.asarray(np.broadcast_to(S, (T, dU, dU))),
-    )
+    return _stationary(K, -K @ x0, init_var * np.eye(dU), T)
 
 
 def init_lqr(
@@ -132,10 +132,4 @@ def init_lqr(
     K = np.zeros((dU, dX))
     K[:, pos_idx] = -G[:, :dU]
     K[:, vel_idx] = -G[:, dU:]
-    k = -K @ x0
-    S = init_var * np.eye(dU)
-    return from_covariance(
-        jnp.asarray(np.broadcast_to(K, (T, dU, dX))),
-        jnp.asarray(np.broadcast_to(k, (T, dU))),
-        jnp.asarray(np.broadcast_to(S, (T, dU, dU))),
-    )
+    return _stationary(K, -K @ x0, init_var * np.eye(dU), T)
