@@ -71,11 +71,6 @@ def _stationary(K: np.ndarray, k: np.ndarray, S: np.ndarray, T: int) -> LinearGa
     return from_covariance(tile(K), tile(k), tile(S))
 
 
-def act(ctrl: LinearGaussian, t: int, x: jax.Array, noise: jax.Array) -> jax.Array:
-    """u = K_t x + k_t + chol_S_t noise for x [..., dX], noise [..., dU] ~ N(0, I)."""
-    return x @ ctrl.K[t].T + ctrl.k[t] + noise @ ctrl.chol_S[t].T
-
-
 def init_pd(
     x0: np.ndarray,
     dU: int,
