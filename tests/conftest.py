@@ -1,3 +1,7 @@
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads OpenBLAS (see policysearch/__init__)
+
 import pytest
 
 import policysearch  # noqa: F401  (float64 before any JAX array is made)

@@ -203,7 +203,9 @@ def fit(
       weights: [N] nonnegative data weights, None for all ones; 0 masks a row out exactly.
       init: warm start with K clusters; None initializes by random assignment.
       max_iters: maximum number of EM iterations.
-      tol: stop when the mean log-likelihood (nats per point) changes by less than this.
+      tol: stop when the log-likelihood changes by less than tol times its magnitude, or
+        falls (the reference code's rule; relative, so it does not depend on the number of
+        points or the units of the data).
       reg: added to each covariance's diagonal after every M step (> 0 keeps them definite).
       active: [K] bool mask of the clusters in use (None: all); inactive ones keep weight 0, so
         a fit with K = max_clusters and sum(active) = k equals a k-cluster fit.
@@ -224,7 +226,8 @@ def fit(
 
     def cond(carry):
         _, _, ll_prev, ll, it = carry
-        return (it < max_iters) & (jnp.abs(ll - ll_prev) >= tol)
+        converged = jnp.abs(ll - ll_prev) < tol * jnp.maximum(jnp.abs(ll), 1.0)
+        return (it < max_iters) & ~converged & (ll >= ll_prev)
 
     def body(carry):
         gmm, log_resp, _, ll, it = carry

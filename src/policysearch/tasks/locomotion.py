@@ -79,7 +79,7 @@ class HopperConfig:
     w_height: float = 10.0  # penalty per m^2 of torso height error
     z_target: float = 1.25  # torso height of the standing pose (m)
     w_upright: float = 1.0  # penalty per rad^2 of torso pitch
-    w_action: float = 1e-2  # action penalty per unit command squared
+    w_action: float = 0.05  # action penalty per unit command squared (MuJoCo MPC walker: 0.1 r^2 / 2)
     healthy_z: tuple[float, float] = (0.7, float("inf"))  # torso height range (m)
     healthy_angle: tuple[float, float] = (-0.2, 0.2)  # torso pitch range (rad)
     healthy_state: tuple[float, float] = (-100.0, 100.0)  # range of qpos[2:] and qvel
@@ -103,7 +103,7 @@ class WalkerConfig:
     w_height: float = 10.0  # penalty per m^2 of torso height error
     z_target: float = 1.2  # torso height (m): the standing pose settles at 1.21
     w_upright: float = 1.0  # penalty per rad^2 of torso pitch
-    w_action: float = 1e-2  # action penalty per unit command squared
+    w_action: float = 0.05  # action penalty per unit command squared (MuJoCo MPC walker: 0.1 r^2 / 2)
     healthy_z: tuple[float, float] = (0.8, 2.0)  # torso height range (m)
     healthy_angle: tuple[float, float] = (-1.0, 1.0)  # torso pitch range (rad)
     healthy_state: tuple[float, float] = (-np.inf, np.inf)  # Walker2d-v5 does not bound qpos[2:] and qvel
@@ -306,7 +306,13 @@ class Walker(LeggedLocomotion):
         demo = self.demo()
         if demo.U.shape[0] < self.T:
             raise ValueError(f"the walker demonstration has {demo.U.shape[0]} steps, fewer than T={self.T}")
-        X, U, K = demo.X[: self.T], demo.U[: self.T], demo.K[: self.T]
-        k = U - np.einsum("tux,tx->tu", K, X)
-        S = np.broadcast_to(action_std**2 * np.eye(self.dU), (self.T, self.dU, self.dU))
-        return from_covariance(jnp.asarray(K), jnp.asarray(k), jnp.asarray(S))
+        return tracking_controller(demo.X[: self.T], demo.U[: self.T], demo.K[: self.T], action_std)
+
+
+def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
+    """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I): X [T, dX], U [T, dU], K [T, dU, dX]."""
+    T, dU = U.shape
+    assert X.shape[0] == T and K.shape == (T, dU, X.shape[1]), f"shapes X {X.shape}, U {U.shape}, K {K.shape}"
+    k = U - np.einsum("tux,tx->tu", K, X)
+    S = np.broadcast_to(action_std**2 * np.eye(dU), (T, dU, dU))
+    return from_covariance(jnp.asarray(K), jnp.asarray(k), jnp.asarray(S))

@@ -87,8 +87,9 @@ class OctopusConfig:
 
 
 # Targets (x, y) in metres; the arm's base is at the origin and it starts straight along +x.
-TRAIN_TARGETS = ((0.70, 0.45), (0.60, -0.55), (0.35, 0.70), (0.85, -0.25))
-TEST_TARGETS = ((0.75, 0.30), (0.45, -0.65), (0.50, 0.60), (0.80, -0.40))
+# Initial tip distances 0.5 - 0.9.
+TRAIN_TARGETS = ((0.70, 0.45), (0.55, -0.55), (0.30, 0.65), (0.80, -0.45))
+TEST_TARGETS = ((0.65, 0.50), (0.45, -0.65), (0.45, 0.55), (0.75, -0.40))
 
 
 def octopus_xml(c: OctopusConfig) -> str:
@@ -128,7 +129,8 @@ def octopus_xml(c: OctopusConfig) -> str:
             bias = " ".join(f"{v:.6g}" for v in (-0.5 * F, -0.5 * F * kl, -0.5 * F * kv))
             actuators.append(
                 f'    <general name="{name}" tendon="{name}" dyntype="filter" dynprm="{c.activation_tau}" '
-                f'gaintype="affine" gainprm="{gain}" biastype="affine" biasprm="{bias}"/>'
+                f'gaintype="affine" gainprm="{gain}" biastype="affine" biasprm="{bias}" '
+                f'forcelimited="true" forcerange="{-3 * F:.6g} 0"/>'
             )
     return f"""<mujoco model="octopus">
   <compiler angle="radian"/>
@@ -143,12 +145,12 @@ def octopus_xml(c: OctopusConfig) -> str:
     <general ctrllimited="true" ctrlrange="-2 2"/>
   </default>
   <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.1 0.25 0.35" rgb2="0.05 0.15 0.25" width="256" height="256"/>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.15 0.3 0.4" rgb2="0.1 0.22 0.32" width="256" height="256"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.1"/>
   </asset>
   <worldbody>
-    <light pos="0 0 3" dir="0 0 -1"/>
-    <camera name="top" pos="0.45 0 2.2" xyaxes="1 0 0 0 1 0"/>
+    <light pos="0.4 0 3" dir="0 0 -1" diffuse="0.9 0.9 0.9"/>
+    <camera name="top" pos="0.4 0 1.9" xyaxes="1 0 0 0 1 0"/>
     <geom name="floor" type="plane" size="1.6 1.6 0.1" pos="0.45 0 -0.1" material="grid"/>
     <geom name="base" type="cylinder" size="0.06 0.03" rgba="0.3 0.3 0.3 1"/>
 {tree}
@@ -177,10 +179,11 @@ class Octopus(Task):
     camera = "top"
 
     def __init__(self, config: OctopusConfig = OctopusConfig()):
-        if config.compartments < 1 or config.links_per_compartment < 1:
+        if config.compartments < 1 or config.links_per_compartment < 2:
             raise ValueError(
-                f"octopus needs compartments >= 1 and links_per_compartment >= 1, "
-                f"got {config.compartments} and {config.links_per_compartment}"
+                f"octopus needs compartments >= 1 and links_per_compartment >= 2 (each muscle of a "
+                f"compartment servos on a hinge of its own), got {config.compartments} and "
+                f"{config.links_per_compartment}"
             )
         self.config = config
         self.T = config.T
@@ -200,8 +203,6 @@ class Octopus(Task):
         first = np.arange(config.compartments) * config.links_per_compartment
         last = first + config.links_per_compartment - 1
         self.servo_hinge = np.stack([first, last], axis=1).reshape(-1)  # [dU]
-        if len(set(self.servo_hinge.tolist())) != nu:
-            raise ValueError("octopus needs links_per_compartment >= 2: each muscle servos on a hinge of its own")
         self.pos_idx = self.servo_hinge
         self.vel_idx = H + self.servo_hinge
         q0 = (0.0,) * H

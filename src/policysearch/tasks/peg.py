@@ -110,6 +110,9 @@ class _PegTask(Task):
         self.tip_idx = self.points_idx[:P]
         # Targets of [tip - s, top - s]: the tip at the bottom, the top PEG_LENGTH above it.
         self.points_target = np.concatenate([np.zeros(P), np.eye(P)[-1] * PEG_LENGTH])
+        # Per-coordinate weights of the offsets (the reference code's wp vector): the top's height is
+        # weighted by wp_top_height, its horizontal offset fully.
+        self.points_weight = np.concatenate([np.ones(P), np.ones(P - 1), [config.wp_top_height]])
         zero = (0.0,) * nj
         q0 = tuple(float(v) for v in q0)
         self.train_conditions = tuple(
@@ -142,7 +145,7 @@ class _PegTask(Task):
     def cost_terms(self, x: jax.Array, u: jax.Array, t: jax.Array) -> dict[str, jax.Array]:
         c = self.config
         final = self.distance_weight(t)
-        d = x[self.points_idx] - self.points_target
+        d = self.points_weight * (x[self.points_idx] - self.points_target)
         return {
             "action": c.wu * jnp.sum(u**2),
             "distance": c.wp * final * l1_l2(d, c.l1, c.l2, c.alpha),
@@ -169,6 +172,7 @@ class Peg2DConfig:
     wu: float = 1e-3  # action penalty weight, per unit torque squared
     wp: float = 1.0  # distance penalty weight
     wp_final: float = 10.0  # multiplier of the distance penalty at the last step
+    wp_top_height: float = 1.0  # weight of the top point's height offset relative to its other coordinates
     ramp: float = 0.0  # the distance penalty grows as ((t+1)/T)**ramp (0: constant, 1: linear, 2: quadratic)
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
@@ -207,6 +211,7 @@ class Peg3DConfig:
     wu: float = 1e-3  # action penalty weight, per unit torque squared
     wp: float = 1.0  # distance penalty weight
     wp_final: float = 10.0  # multiplier of the distance penalty at the last step
+    wp_top_height: float = 1.0  # weight of the top point's height offset relative to its other coordinates
     ramp: float = 0.0  # the distance penalty grows as ((t+1)/T)**ramp (0: constant, 1: linear, 2: quadratic)
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
