@@ -20,7 +20,7 @@ def test_tasks_and_algos_list_what_exists():
 @pytest.mark.parametrize(
     "args,needle",
     [
-        (["train", "--task", "nope"], "valid tasks: reacher2d-v0"),
+        (["train", "--task", "nope"], "reacher2d-v0"),
         (["train", "--algo", "nope"], "valid algorithms: lqr"),
         (["train", "--lqr.kl-stepp", "2"], "did you mean --lqr.kl-step"),
         (["train", "--lqr.samples", "1"], "lqr.samples=1 is out of range; allowed: >= 2"),

@@ -101,7 +101,7 @@ def test_metric_is_final_distance(task):
 
 def test_task_registry_and_conditions(task):
     assert tasks.resolve("reacher2d") == "reacher2d-v0" == task.id
-    with pytest.raises(tasks.UnknownTaskError, match="valid tasks: reacher2d-v0"):
+    with pytest.raises(tasks.UnknownTaskError, match="valid tasks: .*reacher2d-v0"):
         tasks.make("peg9d")
     train_goals = {c.goal for c in task.train_conditions}
     assert len(train_goals) >= 2 and train_goals.isdisjoint({c.goal for c in task.test_conditions})

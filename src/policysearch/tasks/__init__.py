@@ -12,6 +12,7 @@ from policysearch.tasks.base import Condition, ModelError, Task
 
 _REGISTRY: dict[str, str] = {
     "reacher2d-v0": "policysearch.tasks.reacher2d:Reacher2D",
+    "octopus-v0": "policysearch.tasks.octopus:Octopus",
 }
 
 GYM_PREFIX = "gym:"

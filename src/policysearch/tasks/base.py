@@ -151,6 +151,11 @@ class Task(abc.ABC):
         model = self.model(condition)
         data = mujoco.MjData(model)
         self.reset(model, data, condition)
+        joint = int(mujoco.mjtTrn.mjTRN_JOINT)
+        if not np.all(model.actuator_trntype == joint):
+            raise NotImplementedError(
+                f"{self.id}: accel_gain assumes every actuator drives a joint; override it for tendon or site actuators"
+            )
         Minv = np.zeros((model.nv, model.nv))
         mujoco.mj_solveM(model, data, Minv, np.eye(model.nv))
         moment = np.zeros((model.nu, model.nv))
