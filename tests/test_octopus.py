@@ -8,7 +8,7 @@ import pytest
 
 from policysearch import tasks
 from policysearch.algos import trajopt
-from policysearch.sampler import LockstepSampler
+from policysearch.sampler import RECORD_SPEC, LockstepSampler
 from policysearch.tasks.base import Physics
 from policysearch.tasks.octopus import Octopus, OctopusConfig
 
@@ -140,7 +140,7 @@ def test_save_restore_reproduces_a_rollout(task):
     state = state._replace(ctrl=jax.tree.map(lambda a: a[:2], state.ctrl))
     traj = LockstepSampler().sample(task, trajopt.policy(state), conds, 2, jax.random.PRNGKey(5), record=True)
     assert not traj.diverged.any()
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    spec = RECORD_SPEC  # what the sampler records
     cond, t0 = conds[1], 20
     model = task.model(cond)
 

@@ -11,7 +11,7 @@ from policysearch import tasks
 from policysearch.tasks.base import Physics
 from policysearch.algos import trajopt
 from policysearch.run import RenderConfig, render
-from policysearch.sampler import LockstepSampler
+from policysearch.sampler import RECORD_SPEC, LockstepSampler
 
 
 def test_recorded_states_reproduce_the_rollout():
@@ -19,7 +19,7 @@ def test_recorded_states_reproduce_the_rollout():
     state = trajopt.init(trajopt.LQRConfig(), task, jax.random.PRNGKey(0))
     conds = task.train_conditions
     traj = LockstepSampler().sample(task, trajopt.policy(state), conds, 2, jax.random.PRNGKey(4), record=True)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    spec = RECORD_SPEC
     for m, cond in enumerate(conds):
         model = task.model(cond)
         data = mujoco.MjData(model)

@@ -7,7 +7,8 @@ tiled side by side in one video, played in real time (1 / task.dt frames per
 second).
 
 Rendering needs an OpenGL context without a screen: MUJOCO_GL=egl (the default
-set on import of policysearch) or MUJOCO_GL=osmesa.
+set on import of policysearch) or MUJOCO_GL=osmesa. MuJoCo reads the variable
+when it is first imported, so import policysearch before mujoco (or set it).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from policysearch.sampler import Trajectories
+from policysearch.sampler import RECORD_SPEC, Trajectories
 from policysearch.tasks.base import Condition, Task
 
 FORMATS = (".mp4", ".gif")
@@ -51,7 +52,7 @@ def frames(
     """Frames [T, height, width * M, 3] (uint8) of rollout `sample` of each condition."""
     if traj.physics is None:
         raise ValueError("trajectories carry no physics states; sample them with record=True")
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    spec = RECORD_SPEC
     tiles = []
     for m, cond in enumerate(conditions):
         model = task.model(cond)

@@ -28,13 +28,18 @@ from policysearch.lingauss import LinearGaussian
 from policysearch.tasks.base import Condition, Physics, Task
 
 
+RECORD_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+"""What record=True saves each step: everything mj_step reads, warm start included, so a
+restored state continues exactly as the original rollout (needed for branch rollouts)."""
+
+
 class Trajectories(NamedTuple):
     """Sampled rollouts, M conditions by N samples."""
 
     X: np.ndarray  # [M, N, T, dX] states
     U: np.ndarray  # [M, N, T, dU] commanded actions
     diverged: np.ndarray  # [M, N] bool: non-finite or exploding state, or MuJoCo instability
-    physics: np.ndarray | None = None  # [M, N, T, nstate] full physics states (record=True only)
+    physics: np.ndarray | None = None  # [M, N, T, nstate] MuJoCo states, RECORD_SPEC (record=True only)
 
     @property
     def num_rollouts(self) -> int:
@@ -87,20 +92,21 @@ class LockstepSampler:
             raise ValueError(f"sampler threads must be >= 1, got {config.threads}")
         self.config = config
         self._pool = ThreadPoolExecutor(config.threads) if config.threads > 1 else None
-        self._datas: dict[int, list[mujoco.MjData]] = {}
+        self._datas: dict[tuple[int, int], list[mujoco.MjData]] = {}
 
-    def _data(self, model: mujoco.MjModel, count: int) -> list[mujoco.MjData]:
-        pool = self._datas.setdefault(id(model), [])
+    def _data(self, model: mujoco.MjModel, slot: int, count: int) -> list[mujoco.MjData]:
+        """count MjData of `model` reserved for condition slot `slot` (conditions may share a model)."""
+        pool = self._datas.setdefault((id(model), slot), [])
         while len(pool) < count:
             pool.append(mujoco.MjData(model))
         return pool[:count]
 
     def sample(self, task, policy, conditions, n, key, record=False) -> Trajectories:
         M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        spec = RECORD_SPEC
         noise = np.asarray(jax.random.normal(key, (M, n, T, dU)))
         models = [task.model(c) for c in conditions]
-        datas = [self._data(m, n) for m in models]
+        datas = [self._data(m, i, n) for i, m in enumerate(models)]
         jobs = [(models[i], datas[i][j]) for i in range(M) for j in range(n)]
         for i, c in enumerate(conditions):
             for d in datas[i]:

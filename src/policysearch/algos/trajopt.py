@@ -203,6 +203,11 @@ def _prior(config: LQRConfig, key, bX, bU, count, X, U, last: gmm.GMM, last_k: i
     return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), mix, K
 
 
+def _nanmean(values) -> float:
+    values = np.asarray(values, dtype=float)
+    return float(np.nanmean(values)) if np.any(~np.isnan(values)) else float("nan")
+
+
 def _mean_finite(values) -> float:
     finite = [v for v in values if np.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
@@ -235,7 +240,8 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
         X, U = jnp.asarray(traj.X[m]), jnp.asarray(traj.U[m])
         sample_cost = np.asarray(costs.evaluate(task.cost, X, U)).sum(-1)  # [N]
         out[f"cond{m}/cost"] = float(np.mean(sample_cost))
-        out[f"cond{m}/metric"] = float(np.mean(task.metric(traj.X[m], traj.U[m], conds[m])))
+        # nanmean: a task may leave a rollout out of its metric (the walker's fallen rollouts).
+        out[f"cond{m}/metric"] = _nanmean(task.metric(traj.X[m], traj.U[m], conds[m]))
         for name, values in task.metric_extras(traj.X[m], traj.U[m], conds[m]).items():
             extras.setdefault(f"extra/{name}", []).append(float(np.mean(values)))
         ctrl_m = _index(state.ctrl, m)

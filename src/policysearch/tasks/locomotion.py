@@ -1,0 +1,369 @@
+"""Planar locomotion: swimmer, hopper and walker (Levine & Abbeel 2014 sec. 5; Schulman et al. 2015).
+
+Models are Gymnasium's MuJoCo swimmer, hopper and walker2d (v5), copied into
+assets/ with the Euler integrator (see the header of each file). A joint named
+`root*` or `slider*` is one of the planar root's degrees of freedom.
+
+State x = [qpos; qvel] (dX = 2 nq): the root's x (and, for the swimmer, y)
+position, its height and pitch where it has them, the joint angles, and all
+velocities. The policy observes x without the root's horizontal position
+(Gymnasium's `exclude_current_positions_from_observation`), so o does not
+grow as the robot travels. Actions are the joint motors' commands in [-1, 1]
+(MuJoCo clamps them; the gear turns them into torques).
+
+Costs, per control step (terms reported separately by `cost_terms`):
+- swimmer: -w_forward vx + w_action |u|^2 (vx: the x-velocity of the front link's frame,
+  qvel of the root's x slider, which is Gymnasium's forward velocity);
+- hopper:  -w_forward vx + w_height (z - z_target)^2 + w_upright pitch^2 + w_action |u|^2;
+- walker:  w_speed (vx - v_target)^2 + the hopper's height, upright and action terms,
+  the cost of Levine & Koltun's walker (track a forward speed, keep the torso upright at a height).
+
+Metrics (higher is better), from the root's x position x_t:
+- swimmer: distance x_{T-1} - x_0;
+- hopper:  distance up to the first unhealthy step (the episode's end otherwise), and
+  `fell` = 1 when any step is unhealthy by Gymnasium's Hopper-v5 checks;
+- walker:  distance x_{T-1} - x_0 of rollouts that did not fall, NaN for those that
+  did (aggregate with nanmean: the paper's "average distance travelled on rollouts
+  that did not fall"), and `fell` by Gymnasium's Walker2d-v5 checks.
+
+Conditions: the standing pose (train0: Gymnasium's initial pose for the swimmer
+and hopper; the walker's bends the knees off their joint limits), and poses
+whose qpos and qvel are perturbed uniformly by +-init_noise (Gymnasium's reset
+noise); train and test perturbations come from different seeds.
+
+The walker ships a demonstration gait made by scripts/make_walker_demo.py
+(iterative LQR with MuJoCo's finite-difference derivatives from the standing
+pose) and the time-varying feedback gains that stabilize it: `Walker.demo()`
+and `Walker.demo_controller()`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from functools import cached_property
+from importlib import resources
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from policysearch.lingauss import LinearGaussian, from_covariance
+from policysearch.tasks.base import Condition, ModelError, Task, load_model
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+@dataclasses.dataclass(frozen=True)
+class SwimmerConfig:
+    """Settings of swimmer-v0, the 3-link swimmer in a viscous fluid (paper 3 sec. 5)."""
+
+    T: int = 100  # control steps per episode (5 s)
+    frame_skip: int = 5  # physics steps (10 ms) per control step
+    w_forward: float = 1.0  # reward per m/s of forward velocity
+    w_action: float = 1e-2  # action penalty per unit command squared
+    init_noise: float = 0.1  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
+    train: int = 2  # training conditions (the first is the unperturbed pose)
+    test: int = 2  # test conditions
+
+
+@dataclasses.dataclass(frozen=True)
+class HopperConfig:
+    """Settings of hopper-v0, the planar one-legged hopper (paper 1). Healthy ranges are Gymnasium's Hopper-v5."""
+
+    T: int = 300  # control steps per episode (3 s)
+    frame_skip: int = 5  # physics steps (2 ms) per control step
+    w_forward: float = 1.0  # reward per m/s of forward velocity
+    w_height: float = 10.0  # penalty per m^2 of torso height error
+    z_target: float = 1.25  # torso height of the standing pose (m)
+    w_upright: float = 1.0  # penalty per rad^2 of torso pitch
+    w_action: float = 0.05  # action penalty per unit command squared
+    healthy_z: tuple[float, float] = (0.7, float("inf"))  # torso height range (m)
+    healthy_angle: tuple[float, float] = (-0.2, 0.2)  # torso pitch range (rad)
+    healthy_state: tuple[float, float] = (-100.0, 100.0)  # range of qpos[2:] and qvel
+    init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
+    train: int = 2
+    test: int = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class WalkerConfig:
+    """Settings of walker-v0, the planar biped (paper 3 sec. 5). Healthy ranges are Gymnasium's Walker2d-v5.
+
+    The shipped demonstration (assets/walker_demo.npz) was optimized by
+    scripts/make_walker_demo.py for these settings: changing the cost, frame_skip
+    or the standing pose calls for a new one; a shorter T uses its first T steps.
+    """
+
+    T: int = 500  # control steps per episode (5 s)
+    frame_skip: int = 5  # physics steps (2 ms) per control step
+    v_target: float = 1.0  # forward speed to track (m/s)
+    w_speed: float = 1.0  # penalty per (m/s)^2 of speed error
+    w_height: float = 10.0  # penalty per m^2 of torso height error
+    z_target: float = 1.2  # torso height to hold (m), as MuJoCo MPC's walker; straight legs give 1.21
+    w_upright: float = 1.0  # penalty per rad^2 of torso pitch
+    w_action: float = 0.05  # action penalty per unit command squared (MuJoCo MPC walker: 0.1 r^2 / 2)
+    healthy_z: tuple[float, float] = (0.8, 2.0)  # torso height range (m)
+    healthy_angle: tuple[float, float] = (-1.0, 1.0)  # torso pitch range (rad)
+    healthy_state: tuple[float, float] = (-np.inf, np.inf)  # Walker2d-v5 does not bound qpos[2:] and qvel
+    # Standing pose (x, z, pitch, then hip, knee, ankle of the right and left legs): knees slightly
+    # bent, off the joint limits at 0 where Gymnasium's pose sits, feet flat and 3.6 cm above the
+    # floor (they touch it at z = 1.2038) so that initial noise does not push them into it.
+    home_qpos: tuple[float, ...] = (0.0, 1.24, 0.0, -0.05, -0.1, 0.15, -0.05, -0.1, 0.15)
+    init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
+    train: int = 2
+    test: int = 2
+
+
+# ----------------------------------------------------------------------------- shared parts
+
+
+def perturbed(condition: Condition, rng: np.random.Generator, scale: float, name: str) -> Condition:
+    """The condition with qpos and qvel moved uniformly by up to +-scale."""
+    qpos = np.asarray(condition.qpos) + rng.uniform(-scale, scale, len(condition.qpos))
+    qvel = np.asarray(condition.qvel) + rng.uniform(-scale, scale, len(condition.qvel))
+    return Condition(name, tuple(qpos.tolist()), tuple(qvel.tolist()), condition.goal)
+
+
+class PlanarLocomotion(Task):
+    """A planar robot whose state is [qpos; qvel] and whose root moves along x.
+
+    Subclasses name the model file, how many root position coordinates the policy
+    does not observe, and the cost; `distance` is their shared metric.
+    """
+
+    xml: ClassVar[str]  # model file in assets/
+    hidden_root: ClassVar[int] = 1  # leading qpos entries left out of the observation
+    metric_lower_is_better = False
+    camera = "track"
+
+    def __init__(self, config):
+        self.config = config
+        self.T = config.T
+        self.frame_skip = config.frame_skip
+        model = self._model
+        nq, nv = model.nq, model.nv
+        joints = [model.joint(j).name for j in range(model.njnt)]
+        assert nq == nv == len(joints), "planar tasks have one scalar qpos per joint"
+        self.state_labels = tuple(f"q_{j}" for j in joints) + tuple(f"qd_{j}" for j in joints)
+        self.obs_idx = np.concatenate([np.arange(self.hidden_root, nq), nq + np.arange(nv)])
+        actuated = model.actuator_trnid[:, 0]
+        self.pos_idx = model.jnt_qposadr[actuated].copy()
+        self.vel_idx = nq + model.jnt_dofadr[actuated]
+        self.x_vel = nq  # index of the root's forward velocity in x
+        home = Condition("train0", self.home_qpos(model), (0.0,) * nv)
+        rng = np.random.default_rng(0)
+        self.train_conditions = (home,) + tuple(
+            perturbed(home, rng, config.init_noise, f"train{i}") for i in range(1, config.train)
+        )
+        rng = np.random.default_rng(1)
+        self.test_conditions = tuple(perturbed(home, rng, config.init_noise, f"test{i}") for i in range(config.test))
+
+    @cached_property
+    def _model(self) -> mujoco.MjModel:
+        return load_model(self.xml)
+
+    def home_qpos(self, model: mujoco.MjModel) -> tuple[float, ...]:
+        """The standing pose: the model's reference configuration."""
+        return tuple(model.qpos0.tolist())
+
+    def make_model(self, condition: Condition) -> mujoco.MjModel:
+        # Conditions differ only in the initial state, but each gets its own MjModel: the
+        # lockstep sampler pools its MjData per model object, so conditions sharing one
+        # model would be simulated on the same MjData.
+        return load_model(self.xml)
+
+    def state(self, phys, condition):
+        return np.concatenate([phys.qpos, phys.qvel], axis=1)
+
+    def distance(self, X: np.ndarray, until: np.ndarray | None = None) -> np.ndarray:
+        """Forward travel x_end - x_0 of each rollout X [N, T, dX]; x_end is X[:, until] if given ([N] int)."""
+        end = np.full(X.shape[0], X.shape[1] - 1) if until is None else until
+        return X[np.arange(X.shape[0]), end, 0] - X[:, 0, 0]
+
+    def metric(self, X, U, condition):
+        return self.distance(X)
+
+
+class LeggedLocomotion(PlanarLocomotion):
+    """Hopper and walker: a planar root (x, z, pitch) over legs, which can fall.
+
+    `unhealthy` applies Gymnasium's checks (torso height and pitch ranges, and
+    for the hopper a bound on the other coordinates); the cost shares the
+    height, upright and action terms.
+    """
+
+    def unhealthy(self, X: np.ndarray) -> np.ndarray:
+        """Per-step fall indicator [N, T] of rollouts X [N, T, dX]."""
+        c = self.config
+        z, pitch = X[..., 1], X[..., 2]
+        bad = ~((c.healthy_z[0] < z) & (z < c.healthy_z[1]))
+        bad |= ~((c.healthy_angle[0] < pitch) & (pitch < c.healthy_angle[1]))
+        rest = X[..., 2:]  # Gymnasium's state_vector()[2:]: qpos[2:] and qvel
+        bad |= ~np.all((c.healthy_state[0] < rest) & (rest < c.healthy_state[1]), axis=-1)
+        return bad
+
+    def fell(self, X: np.ndarray) -> np.ndarray:
+        """[N] bool: the rollout was unhealthy at some step."""
+        return self.unhealthy(X).any(axis=-1)
+
+    extra_metric_names = ("fell",)
+
+    def metric_extras(self, X, U, condition):
+        return {"fell": self.fell(X).astype(float)}
+
+    def posture_terms(self, x: jax.Array, u: jax.Array) -> dict[str, jax.Array]:
+        c = self.config
+        return {
+            "height": c.w_height * (x[1] - c.z_target) ** 2,
+            "upright": c.w_upright * x[2] ** 2,
+            "action": c.w_action * jnp.sum(u**2),
+        }
+
+
+# ----------------------------------------------------------------------------- tasks
+
+
+class Swimmer(PlanarLocomotion):
+    name = "swimmer"
+    version = 0
+    metric_name = "distance travelled forward (m)"
+    xml = "swimmer.xml"
+    hidden_root = 2  # x and y
+
+    def __init__(self, config: SwimmerConfig = SwimmerConfig()):
+        super().__init__(config)
+
+    def cost_terms(self, x, u, t):
+        c = self.config
+        return {"forward": -c.w_forward * x[self.x_vel], "action": c.w_action * jnp.sum(u**2)}
+
+
+class Hopper(LeggedLocomotion):
+    name = "hopper"
+    version = 0
+    metric_name = "distance travelled before falling (m)"
+    xml = "hopper.xml"
+
+    def __init__(self, config: HopperConfig = HopperConfig()):
+        super().__init__(config)
+
+    def cost_terms(self, x, u, t):
+        return {"forward": -self.config.w_forward * x[self.x_vel], **self.posture_terms(x, u)}
+
+    def metric(self, X, U, condition):
+        bad = self.unhealthy(X)
+        first_bad = np.where(bad.any(-1), bad.argmax(-1), X.shape[1] - 1)
+        return self.distance(X, until=first_bad)
+
+
+class Demo(NamedTuple):
+    """The walker's demonstration: a nominal gait and the feedback gains that stabilize it."""
+
+    X: np.ndarray  # [T, dX] nominal states
+    U: np.ndarray  # [T, dU] nominal actions
+    K: np.ndarray  # [T, dU, dX] feedback gains: u = U_t + K_t (x - X_t)
+    meta: dict  # T, dt, frame_skip, the model's SHA-256, the task's and the script's settings, the check's results
+
+
+DEMO_FILE = "walker_demo.npz"
+
+
+def model_digest(xml_name: str) -> str:
+    """SHA-256 of a shipped model file (the demo records the model it was made for)."""
+    return hashlib.sha256((resources.files("policysearch.tasks") / "assets" / xml_name).read_bytes()).hexdigest()
+
+
+class Walker(LeggedLocomotion):
+    name = "walker"
+    version = 0
+    metric_name = "distance travelled by rollouts that did not fall (m)"
+    xml = "walker.xml"
+
+    def __init__(self, config: WalkerConfig = WalkerConfig()):
+        super().__init__(config)
+
+    def home_qpos(self, model):
+        return self.config.home_qpos
+
+    def cost_terms(self, x, u, t):
+        c = self.config
+        return {"speed": c.w_speed * (x[self.x_vel] - c.v_target) ** 2, **self.posture_terms(x, u)}
+
+    def metric(self, X, U, condition):
+        return np.where(self.fell(X), np.nan, self.distance(X))
+
+    # ----- demonstration -----
+    def demo(self) -> Demo:
+        """The shipped demonstration (assets/walker_demo.npz), checked against this task."""
+        path = resources.files("policysearch.tasks") / "assets" / DEMO_FILE
+        if not path.is_file():
+            raise ModelError(f"walker demonstration not found: {path}; run scripts/make_walker_demo.py")
+        with np.load(str(path), allow_pickle=False) as f:
+            demo = Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
+        T, dX, dU = demo.U.shape[0], self.dX, self.dU
+        if demo.X.shape != (T, dX) or demo.K.shape != (T, dU, dX):
+            raise ModelError(f"walker demonstration {path} has shapes X {demo.X.shape}, U {demo.U.shape}, "
+                             f"K {demo.K.shape}; expected [T, {dX}], [T, {dU}], [T, {dU}, {dX}]")
+        if demo.meta.get("frame_skip") != self.frame_skip:
+            raise ModelError(f"walker demonstration was made with frame_skip {demo.meta.get('frame_skip')}, "
+                             f"the task uses {self.frame_skip}")
+        return demo
+
+    def demo_controller(self, action_std: float = 0.05) -> LinearGaussian:
+        """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian controller.
+
+        The task's T may be shorter than the demonstration's (its first T steps are used).
+        """
+        demo = self.demo()
+        if demo.U.shape[0] < self.T:
+            raise ValueError(f"the walker demonstration has {demo.U.shape[0]} steps, fewer than T={self.T}")
+        return tracking_controller(demo.X[: self.T], demo.U[: self.T], demo.K[: self.T], action_std)
+
+
+def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
+    """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I): X [T, dX], U [T, dU], K [T, dU, dX]."""
+    T, dU = U.shape
+    assert X.shape[0] == T and K.shape == (T, dU, X.shape[1]), f"shapes X {X.shape}, U {U.shape}, K {K.shape}"
+    k = U - np.einsum("tux,tx->tu", K, X)
+    S = np.broadcast_to(action_std**2 * np.eye(dU), (T, dU, dU))
+    return from_covariance(jnp.asarray(K), jnp.asarray(k), jnp.asarray(S))
+
+
+def check_demo(task: Walker, X: np.ndarray, U: np.ndarray, K: np.ndarray, starts: int = 50, samples: int = 2,
+               state_std: float = 0.01, action_std: float = 0.05, seed: int = 0) -> dict:
+    """Rollouts of the stabilized demonstration u = U + K (x - X) + noise through the lockstep sampler.
+
+    `starts` initial states add Gaussian noise of std state_std to the standing pose's qpos and qvel;
+    each runs `samples` rollouts with action noise of std action_std. X [T, dX], U [T, dU], K [T, dU, dX].
+    Returns the fraction that fell, the fraction that walked 3 m without falling, and distances.
+    """
+    from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
+
+    rng = np.random.default_rng(seed)
+    home = task.train_conditions[0]
+    nq = len(home.qpos)
+    conds = [
+        Condition(f"check{i}", tuple((np.asarray(home.qpos) + state_std * rng.normal(size=nq)).tolist()),
+                  tuple((state_std * rng.normal(size=nq)).tolist()))
+        for i in range(starts)
+    ]
+    ctrl = tracking_controller(X, U, K, action_std)
+    stacked = jax.tree.map(lambda a: jnp.stack([a] * starts), ctrl)
+    traj = LockstepSampler().sample(task, LinearGaussianPolicy(stacked), conds, samples, jax.random.PRNGKey(seed))
+    Xs = traj.X.reshape(-1, task.T, task.dX)
+    fell, dist = task.fell(Xs), task.distance(Xs)
+    return {
+        "rollouts": int(len(Xs)),
+        "state_std": state_std,
+        "action_std": action_std,
+        "fell": float(fell.mean()),
+        "walked_3m": float(np.mean(~fell & (dist >= 3.0))),
+        "distance_mean_not_fallen": float(np.mean(dist[~fell])) if (~fell).any() else float("nan"),
+        "distance_min": float(dist.min()),
+        "nominal_distance": float(X[-1, 0] - X[0, 0]),
+    }

@@ -1,0 +1,257 @@
+"""The locomotion tasks (swimmer, hopper, walker) and the walker's shipped demonstration."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from policysearch import tasks
+from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSampler
+from policysearch.tasks import locomotion
+from policysearch.tasks.base import Physics
+from policysearch.tasks.locomotion import Hopper, Swimmer, Walker
+
+CLASSES = {"swimmer-v0": "Swimmer", "hopper-v0": "Hopper", "walker-v0": "Walker"}
+
+# dX, dO, dU, T, dt
+DIMS = {"swimmer-v0": (10, 8, 2, 100, 0.05), "hopper-v0": (12, 11, 3, 300, 0.01), "walker-v0": (18, 17, 6, 500, 0.01)}
+TERMS = {
+    "swimmer-v0": {"forward", "action"},
+    "hopper-v0": {"forward", "height", "upright", "action"},
+    "walker-v0": {"speed", "height", "upright", "action"},
+}
+INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+@pytest.fixture(scope="module", params=sorted(CLASSES))
+def task(request):
+    return tasks.make(request.param)
+
+
+@pytest.fixture(scope="module")
+def walker():
+    return tasks.make("walker")
+
+
+def step(task, model, data, u):
+    """One control step, as the sampler takes it."""
+    data.ctrl[:] = u
+    mujoco.mj_step(model, data, nstep=task.frame_skip)
+    mujoco.mj_forward(model, data)
+
+
+def state(task, data, cond):
+    return task.state(Physics.of([data]), cond)[0]
+
+
+def test_task_loads_steps_and_renders(task):
+    d = task.describe()
+    assert (d["dX"], d["dO"], d["dU"], d["T"]) == DIMS[task.id][:4] and d["dt"] == pytest.approx(DIMS[task.id][4])
+    assert tasks.resolve(task.name) == task.id and not task.metric_lower_is_better
+    assert len(task.state_labels) == task.dX and task.state_labels[0] in ("q_rootx", "q_slider1")
+    assert 0 not in task.obs_idx  # the root's x position is not observed
+    # Rollouts of small random torques through the sampler.
+    policy = lambda t, x, noise: 0.2 * noise  # noqa: E731
+    traj = LockstepSampler().sample(task, policy, task.train_conditions, 2, jax.random.PRNGKey(0))
+    assert traj.X.shape == (len(task.train_conditions), 2, task.T, task.dX)
+    assert not traj.diverged.any() and np.all(np.isfinite(traj.X))
+    assert np.abs(traj.X[:, :, -1] - traj.X[:, :, 0]).max() > 0.01  # it moved
+    # One offscreen frame from the task's camera.
+    cond = task.train_conditions[0]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    task.reset(model, data, cond)
+    renderer = mujoco.Renderer(model, 48, 64)
+    try:
+        renderer.update_scene(data, camera=task.camera)
+        frame = renderer.render()
+    finally:
+        renderer.close()
+    assert frame.shape == (48, 64, 3) and frame.std() > 5
+
+
+def forward_velocity_height_pitch(model, data):
+    """The torso's forward velocity, height and pitch from MuJoCo's kinematics (not from x)."""
+    torso = model.body("torso").id
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, torso, vel, 0)  # [rot; lin] at the frame, world axes
+    R = data.xmat[torso].reshape(3, 3)
+    return vel[3], data.xpos[torso, 2], np.arctan2(R[0, 2], R[0, 0])  # rotation about y
+
+
+def numpy_cost(task, model, data, u):
+    c = task.config
+    vx, z, pitch = forward_velocity_height_pitch(model, data)
+    terms = {"action": c.w_action * u @ u}
+    if isinstance(task, Swimmer):
+        return {"forward": -c.w_forward * vx, **terms}
+    terms |= {"height": c.w_height * (z - c.z_target) ** 2, "upright": c.w_upright * pitch**2}
+    if isinstance(task, Walker):
+        return {"speed": c.w_speed * (vx - c.v_target) ** 2, **terms}
+    return {"forward": -c.w_forward * vx, **terms}
+
+
+def test_cost_terms_sum_to_total_and_match_mujoco(task):
+    rng = np.random.default_rng(0)
+    cond = task.train_conditions[0]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    cost = jax.jit(task.cost)
+    for t in (0, 7, task.T - 1):
+        task.reset(model, data, cond)
+        data.qpos[:] += rng.uniform(-0.4, 0.4, model.nq)
+        data.qvel[:] = rng.normal(size=model.nv)
+        mujoco.mj_forward(model, data)
+        x, u = state(task, data, cond), rng.uniform(-1, 1, task.dU)
+        terms = task.cost_terms(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t))
+        assert set(terms) == TERMS[task.id]
+        np.testing.assert_allclose(sum(terms.values()), cost(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t)), rtol=1e-12)
+        expected = numpy_cost(task, model, data, u)
+        for name in terms:
+            np.testing.assert_allclose(terms[name], expected[name], rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def rollouts(task, x_end, n=1):
+    """Rollouts X [n, T, dX] moving the root from x = 0 to x_end, upright at the standing height."""
+    X = np.tile(task.initial_state(task.train_conditions[0]), (n, task.T, 1))
+    X[:, :, 0] = np.linspace(0.0, x_end, task.T)
+    return X
+
+
+def test_swimmer_metric_is_forward_distance():
+    task = tasks.make("swimmer")
+    X = np.concatenate([rollouts(task, 2.0), rollouts(task, -0.5)])
+    X[0, 40, 0] = 9.0  # only the episode's ends count
+    np.testing.assert_allclose(task.metric(X, np.zeros((2, task.T, task.dU)), task.train_conditions[0]), [2.0, -0.5])
+
+
+def test_hopper_metric_stops_at_the_fall():
+    task = tasks.make("hopper")
+    X = rollouts(task, 2.0, n=4)
+    X[1, 100:, 1] = 0.5  # torso below 0.7 m from step 100: fell, distance up to step 100
+    X[2, 250, 2] = 0.3  # torso pitched beyond 0.2 rad at one step
+    X[3, 10, task.dX - 1] = 150.0  # a velocity beyond Gymnasium's state range
+    U = np.zeros((4, task.T, task.dU))
+    cond = task.train_conditions[0]
+    np.testing.assert_allclose(task.metric(X, U, cond), [2.0, X[1, 100, 0], X[2, 250, 0], X[3, 10, 0]])
+    np.testing.assert_array_equal(task.metric_extras(X, U, cond)["fell"], [0.0, 1.0, 1.0, 1.0])
+    assert task.extra_metric_names == ("fell",)
+
+
+def test_walker_metric_excludes_fallen_rollouts(walker):
+    X = rollouts(walker, 3.0, n=4)
+    X[1, 300:, 2] = 1.2  # pitched over
+    X[2, 50, 1] = 0.7  # torso too low
+    X[3, :, 0] *= 2.0 / 3.0  # walked 2 m
+    U = np.zeros((4, walker.T, walker.dU))
+    m = walker.metric(X, U, walker.train_conditions[0])
+    np.testing.assert_allclose(m, [3.0, np.nan, np.nan, 2.0])
+    np.testing.assert_allclose(np.nanmean(m), 2.5)
+    np.testing.assert_array_equal(walker.metric_extras(X, U, walker.train_conditions[0])["fell"], [0, 1, 1, 0])
+
+
+def test_train_and_test_conditions_differ(task):
+    again = type(task)()
+    assert again.train_conditions == task.train_conditions and again.test_conditions == task.test_conditions
+    train = {c.qpos + c.qvel for c in task.train_conditions}
+    test = {c.qpos + c.qvel for c in task.test_conditions}
+    assert len(train) == len(task.train_conditions) >= 2 and len(test) == len(task.test_conditions) >= 2
+    assert train.isdisjoint(test)
+    home = np.asarray(task.train_conditions[0].qpos)
+    assert not any(task.train_conditions[0].qvel)
+    for c in task.train_conditions[1:] + task.test_conditions:
+        dq = np.abs(np.asarray(c.qpos) - home)
+        assert 0 < dq.max() <= task.config.init_noise and np.abs(c.qvel).max() <= task.config.init_noise
+
+
+def test_walker_standing_pose_is_inside_the_joint_limits_above_the_floor(walker):
+    cond = walker.train_conditions[0]
+    model = walker.model(cond)
+    data = mujoco.MjData(model)
+    walker.reset(model, data, cond)
+    assert data.ncon == 0 and data.nefc == 0  # no contact, no joint at its limit
+    feet = [model.geom(g).id for g in ("foot_geom", "foot_left_geom")]
+    data.qpos[1] -= 0.037  # 1 mm more than the documented gap: the feet touch the floor
+    mujoco.mj_forward(model, data)
+    assert {data.contact[i].geom2 for i in range(data.ncon)} | {data.contact[i].geom1 for i in range(data.ncon)} >= set(feet)
+
+
+def test_state_save_restore_reproduces_a_rollout(task):
+    cond = task.train_conditions[1]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    task.reset(model, data, cond)
+    U = np.random.default_rng(1).uniform(-0.5, 0.5, (60, task.dU))
+    saved = np.empty(mujoco.mj_stateSize(model, INTEGRATION))
+    for t in range(60):
+        if t == 20:
+            mujoco.mj_getState(model, data, saved, INTEGRATION)
+        step(task, model, data, U[t])
+    end = state(task, data, cond)
+    fresh = mujoco.MjData(model)
+    mujoco.mj_setState(model, fresh, saved, INTEGRATION)
+    for t in range(20, 60):
+        step(task, model, fresh, U[t])
+    np.testing.assert_array_equal(state(task, fresh, cond), end)
+    # The sampler's recorded physics states replay its rollouts too.
+    plan = np.random.default_rng(2).uniform(-0.5, 0.5, (task.T, task.dU))
+    open_loop = lambda t, x, noise: np.broadcast_to(plan[t], x.shape[:2] + (task.dU,))  # noqa: E731
+    traj = LockstepSampler().sample(task, open_loop, [cond], 1, jax.random.PRNGKey(0), record=True)
+    mujoco.mj_setState(model, fresh, traj.physics[0, 0, 30], RECORD_SPEC)
+    mujoco.mj_forward(model, fresh)
+    for t in range(30, 60):
+        np.testing.assert_allclose(state(task, fresh, cond), traj.X[0, 0, t], rtol=1e-9, atol=1e-9)
+        step(task, model, fresh, plan[t])
+
+
+# ----------------------------------------------------------------------------- the walker's demonstration
+
+
+def test_demo_loads_with_the_documented_contents(walker):
+    demo = walker.demo()
+    T, dX, dU = walker.T, walker.dX, walker.dU
+    assert demo.X.shape == (T, dX) and demo.U.shape == (T, dU) and demo.K.shape == (T, dU, dX)
+    assert np.all(np.isfinite(demo.K)) and np.all(np.abs(demo.U) <= 1.0)  # inside the motors' range
+    meta = demo.meta
+    assert meta["T"] == T and meta["dt"] == pytest.approx(walker.dt) and meta["frame_skip"] == walker.frame_skip
+    assert meta["model_sha256"] == locomotion.model_digest("walker.xml")  # made for the shipped model
+    assert meta["task_config"] == json.loads(json.dumps(dataclasses.asdict(walker.config)))  # ... and cost
+    assert {"horizon", "commit", "iters", "track_state", "track_action"} <= set(meta["script_config"])
+    np.testing.assert_array_equal(demo.X[0], walker.initial_state(walker.train_conditions[0]))
+    assert not walker.fell(demo.X[None])[0] and demo.X[-1, 0] - demo.X[0, 0] > 3.0
+    # The controller u = U + K (x - X).
+    ctrl = walker.demo_controller(action_std=0.05)
+    assert ctrl.K.shape == (T, dU, dX) and ctrl.k.shape == (T, dU)
+    np.testing.assert_allclose(np.einsum("tux,tx->tu", ctrl.K, demo.X) + ctrl.k, demo.U, atol=1e-12)
+    np.testing.assert_allclose(ctrl.S, np.broadcast_to(0.05**2 * np.eye(dU), (T, dU, dU)))
+
+
+def test_demo_is_a_mujoco_rollout(walker):
+    """Replaying the nominal actions open loop through the sampler reproduces the nominal states."""
+    demo = walker.demo()
+    open_loop = lambda t, x, noise: np.broadcast_to(demo.U[t], x.shape[:2] + (walker.dU,))  # noqa: E731
+    traj = LockstepSampler().sample(walker, open_loop, walker.train_conditions[:1], 1, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(traj.X[0, 0, :100], demo.X[:100], atol=1e-6)  # the open loop is unstable later
+
+
+def test_stabilized_demo_does_not_fall_early(walker):
+    short = Walker(dataclasses.replace(walker.config, T=150))  # the first 1.5 s
+    ctrl = short.demo_controller(action_std=0.05)
+    conds = short.train_conditions
+    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conds)), ctrl))
+    traj = LockstepSampler().sample(short, policy, conds, 3, jax.random.PRNGKey(0))
+    X = traj.X.reshape(-1, short.T, short.dX)
+    assert not short.fell(X).any()
+    assert np.all(short.distance(X) > 0.8)
+
+
+@pytest.mark.slow
+def test_stabilized_demo_walks_3m_in_90_percent_of_noisy_rollouts(walker):
+    demo = walker.demo()
+    result = locomotion.check_demo(walker, demo.X, demo.U, demo.K, starts=50, samples=2, state_std=0.01,
+                                   action_std=0.05, seed=1)
+    assert result["walked_3m"] >= 0.9, result
