@@ -107,3 +107,15 @@ def test_task_registry_and_conditions(task):
     assert len(train_goals) >= 2 and train_goals.isdisjoint({c.goal for c in task.test_conditions})
     d = task.describe()
     assert (d["dX"], d["dU"], d["T"]) == (8, 2, 50) and d["dt"] == pytest.approx(0.05)
+
+
+def test_missing_or_malformed_model_is_a_clear_error(tmp_path):
+    from policysearch.tasks.base import ModelError, load_model
+
+    with pytest.raises(ModelError, match="model file not found"):
+        load_model("no_such_model.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body><geom type='sphere'/></body></worldbody>")  # unclosed
+    with pytest.raises(ModelError, match="is malformed"):
+        load_model(str(bad))
+    assert load_model("reacher2d.xml").nu == 2

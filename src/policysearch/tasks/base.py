@@ -20,7 +20,9 @@ from __future__ import annotations
 import abc
 import dataclasses
 from functools import cached_property
+import os
 from importlib import resources
+from pathlib import Path
 from typing import ClassVar, NamedTuple, Sequence
 
 import jax
@@ -60,8 +62,10 @@ class ModelError(ValueError):
 
 
 def load_model(xml_name: str) -> mujoco.MjModel:
-    """Loads an MJCF file shipped in policysearch/tasks/assets."""
+    """Loads an MJCF file: a name shipped in policysearch/tasks/assets, or a path."""
     path = resources.files("policysearch.tasks") / "assets" / xml_name
+    if os.path.isabs(xml_name):
+        path = Path(xml_name)
     if not path.is_file():
         raise ModelError(f"model file not found: {path}")
     try:
