@@ -63,3 +63,23 @@ def test_no_prior_variant_runs(setup):
     cfg = trajopt.LQRConfig(prior="none")
     new, metrics = trajopt.step(cfg, task, state, traj)
     assert np.isfinite(metrics["kl"]) and metrics["time/gmm_s"] == 0.0
+
+
+def test_update_whose_kl_misses_the_bound_is_rejected(setup, monkeypatch):
+    task, cfg, state, traj = setup
+    s1, _ = trajopt.step(cfg, task, state, traj)
+    real = lqr.kl_constrained_update
+    calls = {"n": 0}
+
+    def first_call_misses(*args, **kw):
+        calls["n"] += 1
+        upd = real(*args, **kw)
+        return upd._replace(converged=np.bool_(False), kl=upd.kl * 100) if calls["n"] == 1 else upd
+
+    monkeypatch.setattr(trajopt.lqr, "kl_constrained_update", first_call_misses)
+    s2, metrics = trajopt.step(cfg, task, s1, traj)
+    assert metrics["events"] == "cond0:kl_unmet"
+    assert float(s2.step_mult[0]) == pytest.approx(cfg.reject_shrink * float(s1.step_mult[0]))
+    # The rejected condition's local model and controller history are unchanged.
+    np.testing.assert_array_equal(s2.prev_dyn.F[0], s1.prev_dyn.F[0])
+    assert not np.array_equal(s2.prev_dyn.F[1], s1.prev_dyn.F[1])

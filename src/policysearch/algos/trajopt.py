@@ -293,6 +293,10 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
             events.append(f"cond{m}:nonfinite_update")
             state = _reject(config, state, m)
             continue
+        if not bool(upd.converged):  # the dual search could not bring the KL within the bound
+            events.append(f"cond{m}:kl_unmet")
+            state = _reject(config, state, m)
+            continue
 
         state = state._replace(
             ctrl=_set(state.ctrl, m, upd.ctrl),
@@ -334,12 +338,17 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
 
 
 def _reject(config: LQRConfig, state: LQRState, m: int) -> LQRState:
-    """Rejects condition m's last update: shrink the step and redo it from the last accepted model."""
+    """Rejects condition m's last update: shrink the step and redo it from the last accepted model.
+
+    Rejected: the rollouts diverged, or this iteration's update was not finite or its KL
+    exceeded the bound by more than the tolerance.
+    """
     step_mult = jnp.maximum(state.step_mult[m] * config.reject_shrink, config.min_step_mult)
     state = state._replace(step_mult=state.step_mult.at[m].set(step_mult))
     if not bool(state.has_prev[m]):
         return state  # the initial controller itself diverged: nothing to fall back to but new noise
     prev_ctrl, prev_dyn, prev_cost = (_index(a, m) for a in (state.prev_ctrl, state.prev_dyn, state.prev_cost))
     upd = lqr.kl_constrained_update(prev_cost, prev_dyn, prev_ctrl, state.eta[m], config.kl_step * step_mult * prev_ctrl.T)
-    ctrl = upd.ctrl if (_finite(upd.ctrl) and not bool(upd.pd_failed)) else prev_ctrl
+    # If even that update fails, fall back to the controller whose samples were last accepted.
+    ctrl = upd.ctrl if (_finite(upd.ctrl) and bool(upd.converged)) else prev_ctrl
     return state._replace(ctrl=_set(state.ctrl, m, ctrl), eta=state.eta.at[m].set(upd.eta))

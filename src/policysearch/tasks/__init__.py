@@ -13,6 +13,8 @@ from policysearch.tasks.base import Condition, ModelError, Task
 _REGISTRY: dict[str, str] = {
     "reacher2d-v0": "policysearch.tasks.reacher2d:Reacher2D",
     "octopus-v0": "policysearch.tasks.octopus:Octopus",
+    "peg2d-v0": "policysearch.tasks.peg:Peg2D",
+    "peg3d-v0": "policysearch.tasks.peg:Peg3D",
     "swimmer-v0": "policysearch.tasks.locomotion:Swimmer",
     "hopper-v0": "policysearch.tasks.locomotion:Hopper",
     "walker-v0": "policysearch.tasks.locomotion:Walker",
