@@ -4,9 +4,13 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: train test benchmark bench-slow clean
+.PHONY: install train test benchmark clean
 
 $(STAMP): pyproject.toml
+	@# Offscreen rendering (MUJOCO_GL=egl) needs EGL and Mesa's software drivers.
+	@ldconfig -p | grep -q 'libEGL.so.1 ' || { command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+		apt-get update -qq && apt-get install -y -qq libegl1 libgl1-mesa-dri >/dev/null; } || \
+		echo "warning: libEGL not found; rendering needs libegl1 + libgl1-mesa-dri (or MUJOCO_GL=osmesa with libosmesa6)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'

@@ -125,6 +125,9 @@ def _set(tree, i, value):
 
 
 def initial_controller(config: LQRConfig, task: Task, condition) -> LinearGaussian:
+    supplied = task.initial_controller(condition)
+    if supplied is not None:
+        return supplied
     x0 = task.initial_state(condition)
     if config.init == "pd":
         return lingauss.init_pd(

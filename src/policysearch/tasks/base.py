@@ -168,6 +168,11 @@ class Task(abc.ABC):
         dofs = [model.jnt_dofadr[model.actuator_trnid[i, 0]] for i in range(model.nu)]
         return (Minv @ moment.T)[dofs]
 
+    def initial_controller(self, condition: Condition):
+        """A task-supplied initial linear-Gaussian controller (e.g. a stabilized demonstration),
+        or None to let the algorithm build its default one (LQR holding x0, or PD)."""
+        return None
+
     def apply_goal(self, model: mujoco.MjModel, data: mujoco.MjData, condition: Condition) -> None:
         """Shows the condition's goal in the scene (e.g. moves a mocap target)."""
 

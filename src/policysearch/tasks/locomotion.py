@@ -314,6 +314,10 @@ class Walker(LeggedLocomotion):
                              f"the task uses {self.frame_skip}")
         return demo
 
+    def initial_controller(self, condition: Condition) -> LinearGaussian:
+        """Paper 3 initializes the walker from a demonstration stabilized by linear feedback."""
+        return self.demo_controller()
+
     def demo_controller(self, action_std: float = 0.05) -> LinearGaussian:
         """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian controller.
 
