@@ -611,8 +611,9 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
         "",
         f"- {m['nproc']} CPU cores (`nproc`), {m['cpu']}; JAX backend: {m['backend']}",
         f"- Python {m['python']}, jax {m['jax']}, mujoco {m['mujoco']}, numpy {m['numpy']}",
-        f"- run on {m['date']}; load average at the start: {m['load']} (the machine is shared, so",
-        f"  numbers can be noisy); the whole benchmark took {m['elapsed_s']:.0f} s",
+        f"- run on {m['date']}; load average (1, 5, 15 min) {m['load']} at the start and",
+        f"  {m['load_end']} at the end (the machine is shared, so numbers can be noisy); the whole",
+        f"  benchmark took {m['elapsed_s']:.0f} s",
         "",
     ]
     for title, header, rows in tables:
@@ -624,10 +625,11 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
         parts += [
             "## Comparison with the reference implementation",
             "",
-            "The public Python-2 reference code of the paper's authors spends about",
+            "The public Python-2 reference code of the paper's authors is reported to take about",
             f"{REFERENCE_POINT_MASS_S} s per iteration on a point mass with 2 conditions. **That is their",
-            "published/observed figure, not something we ran**; their task, machine and settings differ",
-            f"from ours. Our point mass with 2 conditions: {1e3 * point['total']:.0f} ms per iteration",
+            "published/observed figure, not something we ran or checked**; their task, machine and",
+            "settings differ from ours. Our point mass with 2 conditions (this script's, T = 100,",
+            f"5 samples per condition, default LQRConfig): {1e3 * point['total']:.0f} ms per iteration",
             "(median after warm-up, last table).",
             "",
         ]
@@ -682,6 +684,7 @@ def main(argv=None):
         if r["events"]:
             console.print(f"[yellow]{task_label(r['task'])} events: {r['events']}")
     info["elapsed_s"] = time.perf_counter() - t_start
+    info["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     console.print(f"total benchmark time {info['elapsed_s']:.0f} s")
     if args.write:
         write_markdown(args.write, tables, info, [line for line, _ in targets], notes, runs, args)
