@@ -28,6 +28,7 @@ registered reacher2d task (2 conditions) and on a 4-dimensional point mass with 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import collections
 import dataclasses
 import datetime
@@ -475,6 +476,20 @@ def trajopt_rows(runs: list[dict]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def task_targets_section() -> list[str]:
+    """The task suite's learning targets, copied from docs/tasks.md (measured by `pytest -m slow`)."""
+    path = Path(__file__).resolve().parent.parent / "docs" / "tasks.md"
+    if not path.is_file():
+        return []
+    text = path.read_text()
+    start = text.find("## Targets")
+    if start < 0:
+        return []
+    body = text[start:].split("\n", 1)[1]
+    return ["## Task targets (from docs/tasks.md; `make benchmark` runs the slow tests that check them)",
+            "", body.strip(), ""]
+
+
 def target_lines(results: dict) -> list[tuple[str, bool | None]]:
     """(sentence, met) per target; met is None when the size was not measured."""
     lines = []
@@ -620,6 +635,7 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
         parts += [f"## {title}", "", markdown_table(header, rows), ""]
     parts += ["## Targets", ""] + [f"- {line}" for line in targets] + [""]
     parts += ["## Where the time goes", ""] + [f"- {line}" for line in notes] + [""]
+    parts += task_targets_section()
     point = next((r for r in runs if isinstance(r["task"], QuadraticTask)), None)
     if point is not None:
         parts += [
