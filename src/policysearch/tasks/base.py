@@ -61,17 +61,25 @@ class ModelError(ValueError):
     """A task's MuJoCo model is missing or malformed."""
 
 
-def load_model(xml_name: str) -> mujoco.MjModel:
-    """Loads an MJCF file: a name shipped in policysearch/tasks/assets, or a path."""
-    path = resources.files("policysearch.tasks") / "assets" / xml_name
-    if os.path.isabs(xml_name):
-        path = Path(xml_name)
+def _load(xml_name: str, parse):
+    """parse(path) for an MJCF file: a name shipped in policysearch/tasks/assets, or a path."""
+    path = Path(xml_name) if os.path.isabs(xml_name) else resources.files("policysearch.tasks") / "assets" / xml_name
     if not path.is_file():
         raise ModelError(f"model file not found: {path}")
     try:
-        return mujoco.MjModel.from_xml_path(str(path))
+        return parse(str(path))
     except ValueError as e:  # MuJoCo's parse/compile errors
         raise ModelError(f"model file {path} is malformed: {str(e).splitlines()[0]}") from None
+
+
+def load_model(xml_name: str) -> mujoco.MjModel:
+    """Loads and compiles an MJCF file (a shipped asset name or a path)."""
+    return _load(xml_name, mujoco.MjModel.from_xml_path)
+
+
+def load_spec(xml_name: str) -> mujoco.MjSpec:
+    """Parses an MJCF file (a shipped asset name or a path) into an editable spec."""
+    return _load(xml_name, mujoco.MjSpec.from_file)
 
 
 class Task(abc.ABC):

@@ -46,32 +46,17 @@ rollouts that inserted the peg.
 from __future__ import annotations
 
 import dataclasses
-import os
-from importlib import resources
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from policysearch.tasks.base import Condition, ModelError, Task, l1_l2
+from policysearch.tasks.base import Condition, ModelError, Task, l1_l2, load_spec
 
 PEG_LENGTH = 0.5
 INSERTED_BELOW = 0.1  # tip-to-bottom distance under which a rollout counts as inserted
 LINKS = (0.5, 0.5)  # lengths of the two links before the peg (both MJCF files)
-
-
-def load_spec(xml_name: str) -> mujoco.MjSpec:
-    """Parses an MJCF file into an editable spec: a name shipped in policysearch/tasks/assets,
-    or a path (as base.load_model)."""
-    path = Path(xml_name) if os.path.isabs(xml_name) else resources.files("policysearch.tasks") / "assets" / xml_name
-    if not path.is_file():
-        raise ModelError(f"model file not found: {path}")
-    try:
-        return mujoco.MjSpec.from_file(str(path))
-    except ValueError as e:  # MuJoCo's parse errors
-        raise ModelError(f"model file {path} is malformed: {str(e).splitlines()[0]}") from None
 
 
 def planar_ik(wrist: np.ndarray, peg_angle: float, elbow_up: bool = True) -> np.ndarray:
