@@ -237,14 +237,15 @@ def mujoco_only(task, cond, repeats) -> Timing:
     return measure(run, repeats)[0]
 
 
-def em_iterations(prior_fn, config) -> int:
-    """EM iterations gmm.fit runs inside prior_fn(config): the smallest gmm_iters cap that
-    gives the same mixture as the default cap (a bisection; EM is deterministic)."""
+def em_iterations(prior_fn, config, field: str) -> int:
+    """EM iterations gmm.fit runs inside prior_fn(config): the smallest cap `field`
+    (gmm_iters or gmm_warm_iters) that gives the same mixture as config's cap (a bisection;
+    EM is deterministic)."""
     final = np.asarray(prior_fn(config)[1].mu)
-    lo, hi = 0, config.gmm_iters
+    lo, hi = 0, getattr(config, field)
     while lo < hi:
         mid = (lo + hi) // 2
-        capped = np.asarray(prior_fn(dataclasses.replace(config, gmm_iters=mid))[1].mu)
+        capped = np.asarray(prior_fn(dataclasses.replace(config, **{field: mid}))[1].mu)
         lo, hi = (lo, mid) if np.array_equal(capped, final) else (mid + 1, hi)
     return lo
 
@@ -274,11 +275,15 @@ def bench_gmm(task, buffer, prev_buffer, X, U, key, repeats):
     t_scratch, _ = measure(prior, repeats)
     n_points = cfg.buffer_size * (task.T - 1)
     t_niw, _ = measure(lambda: gmm.niw_prior(mix, X, U, n_points, cfg.prior_strength), repeats)
-    t_no_em, _ = measure(lambda: warm(dataclasses.replace(cfg, gmm_iters=0)), repeats)
-    em_warm, em_scratch = em_iterations(warm, cfg), em_iterations(prior, cfg)
+    t_no_em, _ = measure(lambda: warm(dataclasses.replace(cfg, gmm_warm_iters=0)), repeats)
+    converge = dataclasses.replace(cfg, gmm_warm_iters=cfg.gmm_iters)  # the reference code's rule
+    t_converged, _ = measure(lambda: warm(converge), repeats)
+    em_warm, em_scratch = em_iterations(warm, cfg, "gmm_warm_iters"), em_iterations(prior, cfg, "gmm_iters")
+    em_converged = em_iterations(warm, converge, "gmm_warm_iters")
     info = dict(
         K=K, points=n_points, scratch=t_scratch, niw=t_niw, em_warm=em_warm, em_scratch=em_scratch,
-        em_iter_ms=(t_warm.ms - t_no_em.ms) / max(em_warm, 1),
+        to_convergence=t_converged, em_converged=em_converged,
+        em_iter_ms=(t_converged.ms - t_no_em.ms) / max(em_converged, 1),
     )
     return t_warm, prior_warm, info
 
@@ -438,8 +443,10 @@ def part_rows(results: dict) -> tuple[list[str], list[list[str]]]:
         ["  sampling: MuJoCo stepping alone"] + [fmt_ms(i["mujoco"]) for i in info],
         ["  GMM: K / points"] + [f"{i['K']} / {i['points']}" for i in info],
         ["  GMM: of which NIW prior"] + [fmt_ms(i["niw"]) for i in info],
-        ["  GMM: EM iterations (warm start)"] + [str(i["em_warm"]) for i in info],
+        ["  GMM: EM iterations (warm start, capped by gmm_warm_iters)"] + [str(i["em_warm"]) for i in info],
         ["  GMM: ms per EM iteration"] + [f"{i['em_iter_ms']:.1f}" for i in info],
+        ["  GMM + NIW prior, warm start run to convergence (reference rule)"] + [fmt_ms(i["to_convergence"]) for i in info],
+        ["  GMM: EM iterations to convergence from the warm start"] + [str(i["em_converged"]) for i in info],
         ["  GMM + NIW prior from scratch (random init)"] + [fmt_ms(i["scratch"]) for i in info],
         ["  GMM: EM iterations from scratch"] + [str(i["em_scratch"]) for i in info],
         ["  trajectory update: dual iterations"] + [str(i["dual_iters"]) for i in info],
@@ -532,8 +539,9 @@ def observations(results: dict, runs: list[dict]) -> list[str]:
         share = parts[gmm_row].median_s / parts["whole iteration (sum)"].median_s
         lines.append(
             f"dX={dX}, dU={dU}: the GMM is {100 * share:.0f}% of the iteration: {i['em_warm']} EM iterations "
-            f"(warm start; {i['em_scratch']} from scratch) of about {i['em_iter_ms']:.1f} ms each, for K = {i['K']} "
-            f"clusters over {i['points']} points of dimension {2 * dX + dU}."
+            f"(warm start, capped; {i['em_converged']} to converge from it, {i['em_scratch']} from scratch) of "
+            f"about {i['em_iter_ms']:.1f} ms each, for K = {i['K']} clusters over {i['points']} points of "
+            f"dimension {2 * dX + dU}."
         )
     r = results.get(TARGET_SIZE)
     if r is not None:
@@ -600,9 +608,12 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
         "  to the previous buffer, as in training once the buffer is full. Here the previous buffer is",
         f"  {BUFFER} other rollouts of the same controller and the current one the newest {BUFFER - N} of",
         f"  those plus the {N} current samples (in training the controller also changes between",
-        "  iterations). *From scratch* is the random-assignment start used while the buffer fills.",
-        "  EM iterations are counted by bisecting on `gmm_iters` (EM is deterministic); *ms per EM",
-        "  iteration* is (time - time with gmm_iters=0) / iterations;",
+        "  iterations). The warm start runs at most `gmm_warm_iters` EM iterations (the default cap;",
+        "  docs/design.md gives the measurements behind it); *run to convergence* lifts the cap to",
+        "  `gmm_iters`, i.e. the reference code's stopping rule. *From scratch* is the random-assignment",
+        "  start used while the buffer fills. EM iterations are counted by bisecting on the cap (EM is",
+        "  deterministic); *ms per EM iteration* is (time to convergence - time with no EM iteration)",
+        "  / iterations;",
         "- *dynamics fit*: `fit_dynamics` with that prior; *dynamics fit with the GMM prior* is",
         "  GMM fit + NIW prior + dynamics fit;",
         "- *cost expansion*: `costs.expand` over the 5 samples;",

@@ -1,5 +1,7 @@
 """The lqr algorithm's handling of bad iterations, and its config checks."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -83,3 +85,44 @@ def test_update_whose_kl_misses_the_bound_is_rejected(setup, monkeypatch):
     # The rejected condition's local model and controller history are unchanged.
     np.testing.assert_array_equal(s2.prev_dyn.F[0], s1.prev_dyn.F[0])
     assert not np.array_equal(s2.prev_dyn.F[1], s1.prev_dyn.F[1])
+
+
+def test_gmm_warm_start_runs_gmm_warm_iters_em_steps_and_scratch_runs_gmm_iters(setup):
+    """_prior warm-starts from the last mixture when K is unchanged and then runs at most
+    gmm_warm_iters EM iterations; with a new K it starts from scratch under gmm_iters."""
+    from policysearch import gmm
+
+    task, cfg, _, traj = setup
+    X, U = jax.numpy.asarray(traj.X[0]), jax.numpy.asarray(traj.U[0])
+    B = 10
+    bX = jax.numpy.concatenate([X, X[::-1]]) + 0.0
+    bU = jax.numpy.concatenate([U, U[::-1]])
+    key = jax.random.PRNGKey(3)
+    count = jax.numpy.asarray(B)
+    n_points = B * (task.T - 1)
+    K = gmm.num_clusters(n_points, cfg.max_clusters, cfg.min_samples_per_cluster)
+    active = jax.numpy.arange(cfg.max_clusters) < K
+    points = gmm.transitions(bX, bU)
+    weights = jax.numpy.ones(points.shape[0])
+    start = gmm.init_random_assignment(jax.random.PRNGKey(9), points, weights, cfg.max_clusters, active=active)
+    for warm_iters in (0, 1, 3):
+        c = dataclasses.replace(cfg, gmm_warm_iters=warm_iters, buffer_size=B)
+        _, mix, k = trajopt._prior(c, key, bX, bU, count, X, U, start, K)
+        expected, _ = gmm.fit(key, points, cfg.max_clusters, weights=weights, init=start, max_iters=warm_iters,
+                              active=active)
+        assert k == K
+        np.testing.assert_allclose(mix.mu, expected.mu, rtol=0, atol=1e-12)
+        if warm_iters == 0:
+            np.testing.assert_array_equal(mix.mu, start.mu)
+        else:
+            assert not np.allclose(mix.mu, start.mu)
+    # A different K (no previous mixture) ignores `last` and the warm cap.
+    c = dataclasses.replace(cfg, gmm_warm_iters=0, gmm_iters=0, buffer_size=B)
+    _, scratch0, _ = trajopt._prior(c, key, bX, bU, count, X, U, start, K - 1)
+    expected = gmm.init_random_assignment(key, points, weights, cfg.max_clusters, active=active)
+    np.testing.assert_allclose(scratch0.mu, expected.mu, atol=1e-12)
+
+
+def test_config_rejects_negative_em_iteration_caps():
+    with pytest.raises(ValueError, match="lqr.gmm_warm_iters=-1 is out of range"):
+        trajopt.LQRConfig(gmm_warm_iters=-1)

@@ -56,7 +56,11 @@ class LQRConfig:
     max_clusters: int = 20  # GMM clusters at most
     min_samples_per_cluster: int = 40  # transitions per GMM cluster
     buffer_size: int = 20  # recent trajectories per condition kept for the GMM
-    gmm_iters: int = 100  # EM iterations at most
+    gmm_iters: int = 100  # EM iterations at most (fit from scratch)
+    # EM iterations at most when warm-starting from the last iteration's mixture (the reference
+    # code runs these to convergence too; one step per iteration learns as well and is 6x
+    # cheaper, measured in docs/design.md; gmm_warm_iters = gmm_iters restores the reference rule)
+    gmm_warm_iters: int = 1
     dynamics_reg: float = 1e-6  # added to Sigma_{xu,xu} before conditioning
     init: Literal["lqr", "pd"] = "lqr"  # initial controller: LQR holding x0, or PD around x0
     init_var: float = 1.0  # initial controller's action variance (reference code: 1.0)
@@ -73,6 +77,8 @@ class LQRConfig:
             ("max_clusters", self.max_clusters >= 2, ">= 2"),
             ("min_samples_per_cluster", self.min_samples_per_cluster >= 1, ">= 1"),
             ("buffer_size", self.buffer_size >= 1, ">= 1"),
+            ("gmm_iters", self.gmm_iters >= 0, ">= 0"),
+            ("gmm_warm_iters", self.gmm_warm_iters >= 0, ">= 0"),
             ("init_var", self.init_var > 0, "> 0"),
             ("init_gain", self.init_gain > 0, "> 0"),
             ("reject_shrink", 0 < self.reject_shrink < 1, "in (0, 1)"),
@@ -198,11 +204,12 @@ def _prior(config: LQRConfig, key, bX, bU, count, X, U, last: gmm.GMM, last_k: i
     K = gmm.num_clusters(n_points, config.max_clusters, config.min_samples_per_cluster)
     active = jnp.arange(config.max_clusters) < K
     if K == last_k:
-        init = last
+        init, iters = last, config.gmm_warm_iters
     else:
         init = gmm.init_random_assignment(key, points, weights, config.max_clusters, active=active)
+        iters = config.gmm_iters
     mix, _ = gmm.fit(key, points, config.max_clusters, weights=weights, init=init,
-                     max_iters=config.gmm_iters, active=active)
+                     max_iters=iters, active=active)
     return gmm.niw_prior(mix, X, U, n_points, config.prior_strength), mix, K
 
 
