@@ -538,7 +538,8 @@ def observations(results: dict, runs: list[dict]) -> list[str]:
         parts, i = r["parts"], r["info"]
         share = parts[gmm_row].median_s / parts["whole iteration (sum)"].median_s
         lines.append(
-            f"dX={dX}, dU={dU}: the GMM is {100 * share:.0f}% of the iteration: {i['em_warm']} EM iterations "
+            f"dX={dX}, dU={dU}: the GMM is {100 * share:.0f}% of the iteration: {i['em_warm']} EM "
+            f"iteration{'' if i['em_warm'] == 1 else 's'} "
             f"(warm start, capped; {i['em_converged']} to converge from it, {i['em_scratch']} from scratch) of "
             f"about {i['em_iter_ms']:.1f} ms each, for K = {i['K']} clusters over {i['points']} points of "
             f"dimension {2 * dX + dU}."
