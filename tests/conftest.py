@@ -2,6 +2,12 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads OpenBLAS (see policysearch/__init__)
 
+import tempfile  # noqa: E402
+
+# The command line keeps compiled programs on disk; the CLI tests' subprocesses share this
+# session's own directory instead of the user's cache.
+os.environ["POLICYSEARCH_COMPILATION_CACHE"] = tempfile.mkdtemp(prefix="policysearch-xla-")
+
 import pytest
 
 import policysearch  # noqa: F401  (float64 before any JAX array is made)

@@ -38,3 +38,53 @@ def test_bad_input_is_one_line_and_exit_2(args, needle):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert needle in lines[0]
+
+
+def test_train_killed_with_sigkill_resumes_and_matches_an_uninterrupted_run(reacher_run, tmp_path):
+    """`policysearch train` killed hard mid-run, then the same command again: the metrics of
+    every iteration equal those of a run that was never interrupted (the shared 10-iteration
+    reacher2d run, seed 0), and compiled programs were cached on disk."""
+    import os
+    import signal
+    import time
+
+    from policysearch.run import metric_columns_equal, read_metrics
+
+    out = tmp_path / "killed"
+    cache = tmp_path / "xla"
+    env = dict(os.environ, POLICYSEARCH_COMPILATION_CACHE=str(cache))
+    cmd = [sys.executable, "-m", "policysearch.cli", "train", "--iterations", "4", "--seed", "0", "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = out / "metrics.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if metrics.is_file() and len(metrics.read_text().splitlines()) >= 3:  # header + 2 iterations
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(read_metrics(metrics))
+    assert 2 <= done < 4
+    assert any(cache.iterdir()), "no compiled program was cached"
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert metric_columns_equal(read_metrics(reacher_run / "metrics.csv")[:4], read_metrics(metrics))
+
+
+def test_compilation_cache_goes_under_xdg_cache_home_unless_off(tmp_path):
+    import os
+
+    home = tmp_path / "home-cache"
+    env = dict(os.environ, XDG_CACHE_HOME=str(home))
+    render = [sys.executable, "-m", "policysearch.cli", "render", "--out", str(tmp_path / "v.gif"), "--width", "64",
+              "--height", "48"]
+    for setting in ("off", None):  # None: the variable unset, so the default place
+        if setting is None:
+            env.pop("POLICYSEARCH_COMPILATION_CACHE")
+        else:
+            env["POLICYSEARCH_COMPILATION_CACHE"] = setting
+        r = subprocess.run(render, env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        cache = home / "policysearch" / "xla"
+        assert (cache.is_dir() and any(cache.iterdir())) == (setting is None)

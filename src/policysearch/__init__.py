@@ -15,6 +15,7 @@ OpenBLAS threading and 2 ms without (docs/design.md).
 """
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a screen
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -24,3 +25,34 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+CACHE_ENV = "POLICYSEARCH_COMPILATION_CACHE"
+"""Directory of the persistent XLA compilation cache, or "off"."""
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None, max_bytes: int = 2**30) -> Path | None:
+    """Keeps compiled XLA programs on disk so that later runs skip most compilation.
+
+    A reacher2d run's first iterations spend about 10 s compiling; with the cache warm a
+    3-iteration run took 5 s instead of 16 s (docs/design.md). The command line calls this;
+    library users may. The directory is `path`, else $POLICYSEARCH_COMPILATION_CACHE, else
+    $XDG_CACHE_HOME/policysearch/xla (~/.cache/...); the variable set to "off" disables it.
+    Every program is cached, however fast it compiled (most of ours take well under JAX's
+    default threshold of 1 s), and the least recently used entries go beyond max_bytes.
+
+    Returns:
+      The cache directory, or None when disabled.
+    """
+    if path is None:
+        path = os.environ.get(CACHE_ENV)
+        if path is not None and path.strip().lower() == "off":
+            return None
+    if path is None:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        path = Path(base) / "policysearch" / "xla"
+    path = Path(path).expanduser()
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", max_bytes)
+    return path

@@ -173,6 +173,10 @@ def main(argv: list[str] | None = None) -> None:
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
         _fail(f"unknown command {command!r}; valid commands: {', '.join(COMMANDS)}")
+    if command in ("train", "render"):
+        import policysearch
+
+        policysearch.enable_compilation_cache()
     COMMANDS[command](rest)
 
 
