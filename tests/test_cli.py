@@ -15,6 +15,8 @@ def test_tasks_and_algos_list_what_exists():
     assert r.returncode == 0 and "reacher2d-v0" in r.stdout and "final distance" in r.stdout
     r = run("algos")
     assert r.returncode == 0 and "lqr" in r.stdout
+    r = run("tasks", "peg2d")
+    assert r.returncode == 0 and "frame_skip" in r.stdout and "control steps per episode" in r.stdout
 
 
 @pytest.mark.parametrize(
@@ -29,6 +31,10 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--task", "gym:CartPole-v1"], "is not a MuJoCo environment"),
         (["render", "--out", "video.avi"], "allowed: .mp4, .gif"),
         (["frobnicate"], "valid commands: train, render, tasks, algos"),
+        (["train", "--task-options", "foo=1"], "valid options: T, frame_skip, wu"),
+        (["train", "--task-options", "T=ten"], "task option T='ten' of reacher2d-v0 is not a valid int"),
+        (["train", "--task", "peg2d", "--task-options", "T=1"], "T=1 of peg2d-v0 is out of range; allowed: >= 2"),
+        (["tasks", "nope"], "valid tasks: hopper-v0"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):

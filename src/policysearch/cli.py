@@ -130,8 +130,15 @@ def _render(args: list[str]) -> None:
 def _tasks(args: list[str]) -> None:
     from policysearch import tasks
 
+    if len(args) > 1 or (args and args[0].startswith("-")):
+        _fail(f"`policysearch tasks` takes at most one task id, got {' '.join(args)}")
     if args:
-        _fail(f"`policysearch tasks` takes no arguments, got {' '.join(args)}")
+        try:
+            task_id = tasks.resolve(args[0])
+        except ValueError as e:
+            _fail(str(e))
+        _task_options(task_id)
+        return
     table = Table(title="tasks")
     cols = ("id", "dX", "dO", "dU", "T", "dt", "train", "test", "metric")
     for c in cols:
@@ -142,6 +149,22 @@ def _tasks(args: list[str]) -> None:
     console = Console()
     console.print(table)
     console.print("Any Gymnasium MuJoCo id works as a reward-only task too: --task gym:Hopper-v5 (for reward-based algorithms).")
+    console.print("`policysearch tasks NAME` lists a task's settings (set them with --task-options KEY=VALUE ...).")
+
+
+def _task_options(task_id: str) -> None:
+    from policysearch import tasks
+
+    rows = tasks.options(task_id)
+    if not rows:
+        print(f"{task_id} has no task options")
+        return
+    table = Table(title=f"{task_id} options (policysearch train --task {task_id} --task-options KEY=VALUE ...)")
+    for c in ("name", "type", "default", "doc"):
+        table.add_column(c, justify="left", overflow="fold")
+    for row in rows:
+        table.add_row(row["name"], row["type"], row["default"], row["doc"])
+    Console().print(table)
 
 
 def _algos(args: list[str]) -> None:
@@ -167,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         print(USAGE)
         print("  train   train a controller (policysearch train --help)")
         print("  render  render rollouts of a run to .mp4/.gif (policysearch render --help)")
-        print("  tasks   list the tasks with their dimensions")
+        print("  tasks   list the tasks with their dimensions (tasks NAME: a task's options)")
         print("  algos   list the algorithms")
         sys.exit(0 if argv else EXIT_BAD_INPUT)
     command, rest = argv[0], argv[1:]

@@ -39,6 +39,7 @@ class TrainConfig:
     """Train a controller on a task; the run's files go to --out."""
 
     task: str = "reacher2d"  # task id (see `policysearch tasks`)
+    task_options: tuple[str, ...] = ()  # task settings as KEY=VALUE, e.g. T=80 wu=0.01 (`policysearch tasks NAME` lists them)
     algo: str = "lqr"  # algorithm (see `policysearch algos`)
     iterations: int = 10  # iterations to run in total (a resumed run continues up to this)
     seed: int = 0  # seeds sampling noise and every random choice of the algorithm
@@ -63,6 +64,8 @@ def config_from_dict(d: dict) -> TrainConfig:
             kwargs[f.name] = type(default)(**d[f.name])
         elif f.name == "out":
             kwargs[f.name] = Path(d[f.name])
+        elif f.name == "task_options":
+            kwargs[f.name] = tuple(d[f.name])
         else:
             kwargs[f.name] = d[f.name]
     return TrainConfig(**kwargs)
@@ -74,6 +77,7 @@ class RenderConfig:
 
     out: Path  # video file, .mp4 or .gif
     task: str | None = None  # task id; default: the run's task, else reacher2d
+    task_options: tuple[str, ...] = ()  # task settings as KEY=VALUE (without --run; a run brings its own)
     run: Path | None = None  # run directory whose last checkpoint to render; None: the initial controllers
     seed: int = 0  # seeds the rollouts' noise
     width: int = 320  # pixels per condition
@@ -98,9 +102,11 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
         train_cfg = config_from_dict(json.loads((run_dir / "config.json").read_text()))
         if cfg.task is not None and tasks.resolve(cfg.task) != tasks.resolve(train_cfg.task):
             raise ValueError(f"task={cfg.task!r} differs from the run's task {train_cfg.task!r}")
+        if cfg.task_options:
+            raise ValueError("task_options come from the run's config.json when --run is given; drop --task-options")
     else:
-        train_cfg = TrainConfig(task=cfg.task or "reacher2d")
-    task = tasks.make(train_cfg.task)
+        train_cfg = TrainConfig(task=cfg.task or "reacher2d", task_options=cfg.task_options)
+    task = tasks.make(train_cfg.task, train_cfg.task_options)
     algo = algos.get(train_cfg.algo)
     algo_cfg = getattr(train_cfg, train_cfg.algo)
     state = algo.init(algo_cfg, task, jax.random.PRNGKey(train_cfg.seed))
@@ -124,9 +130,14 @@ class RunError(RuntimeError):
     """A run stopped on an error that was logged; the state is saved."""
 
 
-def resolved_config(cfg: TrainConfig) -> dict:
+def resolved_config(cfg: TrainConfig, task: tasks.Task | None = None) -> dict:
+    """The run's config as JSON data: the task id resolved to its version and, under
+    "task_config", every setting of the task as built (defaults and --task-options)."""
     d = _jsonable(dataclasses.asdict(cfg))
     d["task"] = tasks.resolve(cfg.task)
+    config = getattr(task, "config", None)
+    if dataclasses.is_dataclass(config):
+        d["task_config"] = _jsonable(dataclasses.asdict(config))
     return d
 
 
@@ -141,8 +152,9 @@ def _jsonable(x):
 
 
 def _same_run(a: dict, b: dict) -> bool:
-    """Whether two resolved configs describe the same run (length and paths may differ)."""
-    ignore = {"iterations", "out", "resume"}
+    """Whether two resolved configs describe the same run (length and paths may differ; the
+    task's settings compare as built, so T=80 and T=80.0 are the same option)."""
+    ignore = {"iterations", "out", "resume", "task_options"}
     return {k: v for k, v in a.items() if k not in ignore} == {k: v for k, v in b.items() if k not in ignore}
 
 
@@ -174,7 +186,7 @@ def _append_metrics(path: Path, columns: list[str], row: dict) -> None:
 def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     """Runs (or resumes) training; returns the run directory."""
     console = console or Console()
-    task = tasks.make(cfg.task)
+    task = tasks.make(cfg.task, cfg.task_options)
     algo = algos.get(cfg.algo)
     if not isinstance(task, tasks.Task):
         raise ValueError(
@@ -184,7 +196,7 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     algo_cfg = getattr(cfg, cfg.algo)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    resolved = resolved_config(cfg)
+    resolved = resolved_config(cfg, task)
     ckpt = out / "checkpoint"
     metrics_path = out / "metrics.csv"
     conditions = task.train_conditions

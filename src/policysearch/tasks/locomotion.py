@@ -86,8 +86,8 @@ class HopperConfig:
     healthy_angle: tuple[float, float] = (-0.2, 0.2)  # torso pitch range (rad)
     healthy_state: tuple[float, float] = (-100.0, 100.0)  # range of qpos[2:] and qvel
     init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
-    train: int = 2
-    test: int = 2
+    train: int = 2  # training conditions (the first is the unperturbed pose)
+    test: int = 2  # test conditions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,8 +115,8 @@ class WalkerConfig:
     # floor (they touch it at z = 1.2038) so that initial noise does not push them into it.
     home_qpos: tuple[float, ...] = (0.0, 1.24, 0.0, -0.05, -0.1, 0.15, -0.05, -0.1, 0.15)
     init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
-    train: int = 2
-    test: int = 2
+    train: int = 2  # training conditions (the first is the unperturbed pose)
+    test: int = 2  # test conditions
 
 
 # ----------------------------------------------------------------------------- shared parts
