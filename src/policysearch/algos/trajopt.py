@@ -227,6 +227,35 @@ def _finite(tree) -> bool:
     return all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(tree))
 
 
+def local_model(config: LQRConfig, task: Task, state: LQRState, m: int, X: jax.Array, U: jax.Array,
+                key: jax.Array, times: dict[str, float]):
+    """Condition m's local model from its new samples X [N, T, dX], U [N, T, dU]: the dynamics
+    fitted with the GMM prior (or none) and the cost expanded around the samples.
+
+    Returns (state with the condition's GMM updated, dynamics, cost, (buf_X, buf_U, count): the
+    condition's trajectory buffer with the samples pushed, to be stored if the update is
+    accepted). Adds the seconds spent to times["gmm"] and times["dynamics"].
+    """
+    N = X.shape[0]
+    bX = _push(state.buf_X[m], X)
+    bU = _push(state.buf_U[m], U)
+    count = jnp.minimum(state.buf_count[m] + N, config.buffer_size)
+    prior = None
+    if config.prior == "gmm":
+        t0 = time.perf_counter()
+        last = jax.tree.map(lambda a: a[m], state.gmm)
+        prior, mix, K = _prior(config, key, bX, bU, count, X, U, last, int(state.gmm_k[m]))
+        state = state._replace(gmm=_set(state.gmm, m, mix), gmm_k=state.gmm_k.at[m].set(K))
+        jax.block_until_ready(prior)
+        times["gmm"] += time.perf_counter() - t0
+    t1 = time.perf_counter()
+    dyn = fit_dynamics(X, U, prior, config.dynamics_reg)
+    cost = costs.expand(task.cost, X, U)
+    jax.block_until_ready(cost)
+    times["dynamics"] += time.perf_counter() - t1
+    return state, dyn, cost, (bX, bU, count)
+
+
 def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, split: str = "train"):
     """One iteration from the rollouts of `state.ctrl`. Returns (state, metrics).
 
@@ -261,24 +290,8 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
             state = _reject(config, state, m)
             continue
 
-        # Dynamics with the GMM prior.
-        bX = _push(state.buf_X[m], X)
-        bU = _push(state.buf_U[m], U)
-        count = jnp.minimum(state.buf_count[m] + N, config.buffer_size)
-        prior = None
-        if config.prior == "gmm":
-            t0 = time.perf_counter()
-            last = jax.tree.map(lambda a: a[m], state.gmm)
-            prior, mix, K = _prior(config, cond_keys[m], bX, bU, count, X, U, last, int(state.gmm_k[m]))
-            state = state._replace(gmm=_set(state.gmm, m, mix), gmm_k=state.gmm_k.at[m].set(K))
-            jax.block_until_ready(prior)
-            times["gmm"] += time.perf_counter() - t0
-        t1 = time.perf_counter()
-        dyn = fit_dynamics(X, U, prior, config.dynamics_reg)
-        cost = costs.expand(task.cost, X, U)
-        jax.block_until_ready(cost)
+        state, dyn, cost, (bX, bU, count) = local_model(config, task, state, m, X, U, cond_keys[m], times)
         t2 = time.perf_counter()
-        times["dynamics"] += t2 - t1
 
         # Step adaptation from the last local model's prediction.
         step_mult = state.step_mult[m]
