@@ -277,11 +277,15 @@ def _config_table(resolved: dict) -> Table:
 
 
 def _summary_table(rows: list[dict], num_conditions: int, metric_name: str) -> Table:
-    table = Table(title=f"learning progress ({metric_name})")
-    for col in ("iteration", "samples", "cost", "metric", *(f"cond{m}" for m in range(num_conditions)), "kl", "step_mult", "events"):
-        table.add_column(col, justify="right")
+    table = Table(title=f"learning progress ({metric_name}; c0, c1, ...: per condition)", padding=(0, 1))
+    for col in ("iter", "samples", "cost", "metric", *(f"c{m}" for m in range(num_conditions)), "kl", "step", "events"):
+        table.add_column(col, justify="right", no_wrap=True)
+
+    def number(x: float) -> str:  # at most 7 characters
+        return f"{x:.2e}".replace("e-0", "e-").replace("e+0", "e+") if x != 0 and abs(x) < 1e-2 else f"{x:.3g}"
+
     for r in rows:
-        fmt = lambda k: f"{float(r[k]):.3g}" if r.get(k) not in (None, "", "nan") else "-"  # noqa: E731
+        fmt = lambda k: number(float(r[k])) if r.get(k) not in (None, "", "nan") else "-"  # noqa: E731
         table.add_row(
             r["iteration"], r["samples"], fmt("cost"), fmt("metric"),
             *(fmt(f"cond{m}/metric") for m in range(num_conditions)), fmt("kl"), fmt("step_mult"), r["events"],
