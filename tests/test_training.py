@@ -75,6 +75,13 @@ def test_checkpoint_roundtrip_is_exact(reacher_run):
         np.testing.assert_array_equal(a, b)
     with np.load(reacher_run / "checkpoint.npz", allow_pickle=False) as z:
         assert "ctrl.K" in z and z["ctrl.K"].shape == (2, task.T, task.dU, task.dX)
+    # The metadata lives in the npz itself: a stale or missing JSON copy (a kill between the
+    # two writes) cannot pair new arrays with old metadata.
+    (reacher_run / "copy.json").write_text(json.dumps({"iteration": 3, "wall_s": 0.0}))
+    _, meta_again = checkpoint.load(reacher_run / "copy", template)
+    assert meta_again == meta
+    (reacher_run / "copy.json").unlink()
+    assert checkpoint.exists(reacher_run / "copy") and checkpoint.load(reacher_run / "copy", template)[1] == meta
 
 
 def test_impossible_pd_repair_stops_with_condition_and_step_and_saves_state(tmp_path, monkeypatch):
