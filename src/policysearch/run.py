@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from policysearch import algos, checkpoint, tasks
+from policysearch.algos.gps import MDGPSConfig
 from policysearch.algos.trajopt import LQRConfig, NumericalError
 from policysearch.plotting import plot_learning_curve
 from policysearch.sampler import SamplerConfig, make_sampler
@@ -46,6 +47,7 @@ class TrainConfig:
     out: Path = Path("runs/reacher2d-lqr")  # run directory
     resume: bool = True  # continue from out/checkpoint when it exists
     lqr: LQRConfig = LQRConfig()  # settings of --algo lqr
+    mdgps: MDGPSConfig = MDGPSConfig()  # settings of --algo mdgps
     sampler: SamplerConfig = SamplerConfig()
 
     def __post_init__(self):
@@ -61,7 +63,7 @@ def config_from_dict(d: dict) -> TrainConfig:
             continue
         default = f.default
         if dataclasses.is_dataclass(default):
-            kwargs[f.name] = type(default)(**d[f.name])
+            kwargs[f.name] = _dataclass_from_dict(type(default), d[f.name])
         elif f.name == "out":
             kwargs[f.name] = Path(d[f.name])
         elif f.name == "task_options":
@@ -69,6 +71,21 @@ def config_from_dict(d: dict) -> TrainConfig:
         else:
             kwargs[f.name] = d[f.name]
     return TrainConfig(**kwargs)
+
+
+def _dataclass_from_dict(cls, d: dict):
+    """cls(**d) with nested config dataclasses rebuilt too, and JSON lists back to tuples."""
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        value = d[f.name]
+        if dataclasses.is_dataclass(f.default):
+            value = _dataclass_from_dict(type(f.default), value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,9 +132,8 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
         state, meta = checkpoint.load(Path(cfg.run) / "checkpoint", state)
         label = f"iteration {meta['iteration']}"
     conds = task.train_conditions
-    traj = make_sampler(train_cfg.sampler).sample(
-        task, algo.policy(state), conds, 1, jax.random.PRNGKey(cfg.seed), record=True
-    )
+    shown = algo.policy(state) if algo.eval_policy is None else algo.eval_policy(algo_cfg, state, task)
+    traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, jax.random.PRNGKey(cfg.seed), record=True)
     video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
     path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
     metric = np.mean([task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds)])
@@ -200,7 +216,7 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     ckpt = out / "checkpoint"
     metrics_path = out / "metrics.csv"
     conditions = task.train_conditions
-    columns = _columns(task)
+    columns = _columns(task) + algo.columns(task)
 
     state = algo.init(algo_cfg, task, jax.random.PRNGKey(cfg.seed))
     wall = 0.0
@@ -239,6 +255,10 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
                 state, metrics = algo.step(algo_cfg, task, state, traj)
             except NumericalError as e:
                 raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
+            if algo.evaluate is not None:
+                t_eval = time.perf_counter()
+                metrics = {**metrics, **algo.evaluate(algo_cfg, task, state, sampler)}
+                metrics["time/eval_s"] = round(time.perf_counter() - t_eval, 4)
             wall += time.perf_counter() - t0
             row = {
                 "iteration": int(state.iteration),
@@ -251,6 +271,8 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
             _append_metrics(metrics_path, columns, row)
             checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
             status = f"cost {row['cost']:.3g}  {task.metric_name} {row['metric']:.4f}"
+            if "policy/train_metric" in row:
+                status += f"  policy: train {row['policy/train_metric']:.4f} test {row.get('policy/test_metric', np.nan):.4f}"
             if row["events"]:
                 status += f"  [yellow]{row['events']}[/]"
             progress.update(bar, advance=1, status=status)
@@ -278,7 +300,10 @@ def _config_table(resolved: dict) -> Table:
 
 def _summary_table(rows: list[dict], num_conditions: int, metric_name: str) -> Table:
     table = Table(title=f"learning progress ({metric_name}; c0, c1, ...: per condition)", padding=(0, 1))
-    for col in ("iter", "samples", "cost", "metric", *(f"c{m}" for m in range(num_conditions)), "kl", "step", "events"):
+    policy = bool(rows) and rows[0].get("policy/train_metric") not in (None, "")
+    extra = ("pol train", "pol test") if policy else ()
+    for col in ("iter", "samples", "cost", "metric", *(f"c{m}" for m in range(num_conditions)), *extra, "kl", "step",
+                "events"):
         table.add_column(col, justify="right", no_wrap=True)
 
     def number(x: float) -> str:  # at most 7 characters
@@ -288,7 +313,9 @@ def _summary_table(rows: list[dict], num_conditions: int, metric_name: str) -> T
         fmt = lambda k: number(float(r[k])) if r.get(k) not in (None, "", "nan") else "-"  # noqa: E731
         table.add_row(
             r["iteration"], r["samples"], fmt("cost"), fmt("metric"),
-            *(fmt(f"cond{m}/metric") for m in range(num_conditions)), fmt("kl"), fmt("step_mult"), r["events"],
+            *(fmt(f"cond{m}/metric") for m in range(num_conditions)),
+            *((fmt("policy/train_metric"), fmt("policy/test_metric")) if policy else ()),
+            fmt("kl"), fmt("step_mult"), r["events"],
         )
     return table
 

@@ -1,0 +1,192 @@
+"""Neural-network Gaussian policies pi(u | o) = N(mu_theta(o), diag(sigma^2)) and their fit.
+
+The mean is an equinox MLP on whitened observations, (o - obs_mean) / obs_std; the noise is
+state-independent and diagonal (Levine & Abbeel 2014, sec. 5: one hidden layer, soft
+rectifier, learned diagonal noise). Guided policy search trains the mean by a supervised,
+precision-weighted regression onto the local controllers' actions and sets the variance in
+closed form (REFERENCE.md sec. 3):
+
+    min_theta  sum_n w_n (mu_theta(o_n) - mu_n)^T P_n (mu_theta(o_n) - mu_n) / sum_n w_n,
+    sigma^2 = 1 / diag(mean_n P_n),
+
+where mu_n and P_n are a controller's action mean and precision at the sampled state x_n
+and o_n its observation. Only arrays live in `PolicyParams` (a pytree, saved in checkpoints);
+the network's structure is rebuilt from `PolicyConfig` by `network`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+
+from policysearch.lingauss import LinearGaussian, from_covariance
+
+Array = jax.Array
+
+ACTIVATIONS = {"softplus": jax.nn.softplus, "relu": jax.nn.relu, "tanh": jnp.tanh}
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """The network and its supervised fit."""
+
+    width: int = 40  # hidden units per layer (the paper does not give its width)
+    depth: int = 1  # hidden layers (paper: one)
+    activation: Literal["softplus", "relu", "tanh"] = "softplus"  # paper: soft rectifier log(1 + e^z)
+    steps: int = 2000  # Adam steps per supervised fit
+    batch_size: int = 25  # points per Adam step (reference code: 25)
+    lr: float = 1e-3  # Adam learning rate (reference code: 1e-3)
+
+    def __post_init__(self):
+        checks = [
+            ("width", self.width >= 1, ">= 1"),
+            ("depth", self.depth >= 0, ">= 0"),
+            ("steps", self.steps >= 0, ">= 0"),
+            ("batch_size", self.batch_size >= 1, ">= 1"),
+            ("lr", self.lr > 0, "> 0"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"policy.{name}={getattr(self, name)!r} is out of range; allowed: {allowed}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"policy.activation={self.activation!r} is not valid; allowed: {', '.join(ACTIVATIONS)}")
+
+
+class PolicyParams(NamedTuple):
+    """Everything numeric about a policy (a pytree of arrays)."""
+
+    net: Any  # the MLP's arrays (equinox module with its non-array fields set to None)
+    obs_mean: Array  # [dO] observation whitening
+    obs_std: Array  # [dO]
+    std: Array  # [dU] action noise standard deviation
+
+
+def _mlp(config: PolicyConfig, dO: int, dU: int, key: Array) -> eqx.nn.MLP:
+    return eqx.nn.MLP(dO, dU, config.width, config.depth, activation=ACTIVATIONS[config.activation], key=key)
+
+
+def init(config: PolicyConfig, dO: int, dU: int, key: Array, std: float = 1.0) -> PolicyParams:
+    """A random network (equinox's default initialization), identity whitening, noise std."""
+    net = eqx.filter(_mlp(config, dO, dU, key), eqx.is_array)
+    return PolicyParams(net, jnp.zeros(dO), jnp.ones(dO), jnp.full(dU, std))
+
+
+@functools.lru_cache(maxsize=None)
+def _static(config: PolicyConfig, dO: int, dU: int):
+    return eqx.filter(_mlp(config, dO, dU, jax.random.PRNGKey(0)), eqx.is_array, inverse=True)
+
+
+def network(config: PolicyConfig, params: PolicyParams) -> eqx.nn.MLP:
+    """The callable MLP of params (structure from config)."""
+    dO, dU = params.obs_mean.shape[0], params.std.shape[0]
+    return eqx.combine(params.net, _static(config, dO, dU))
+
+
+def mean(config: PolicyConfig, params: PolicyParams, obs: Array) -> Array:
+    """mu_theta(o) for observations [..., dO]; returns [..., dU]."""
+    net = network(config, params)
+    z = (obs - params.obs_mean) / params.obs_std
+    flat = z.reshape(-1, z.shape[-1])
+    return jax.vmap(net)(flat).reshape(obs.shape[:-1] + (params.std.shape[0],))
+
+
+def whitening(obs: Array, floor: float = 1e-3) -> tuple[Array, Array]:
+    """Mean [dO] and standard deviation [dO] (at least `floor`) of observations [n, dO]."""
+    return jnp.mean(obs, axis=0), jnp.maximum(jnp.std(obs, axis=0), floor)
+
+
+def controller_targets(ctrl: LinearGaussian, X: Array) -> tuple[Array, Array]:
+    """A controller's action means [N, T, dU] and precisions [T, dU, dU] at states X [N, T, dX]."""
+    mu = jnp.einsum("tux,ntx->ntu", ctrl.K, X) + ctrl.k
+    return mu, ctrl.P
+
+
+def weighted_loss(config: PolicyConfig, params: PolicyParams, obs: Array, target: Array, prec: Array,
+                  weight: Array) -> Array:
+    """sum_n w_n (mu(o_n) - target_n)^T P_n (mu(o_n) - target_n) / sum_n w_n.
+
+    Args:
+      obs: [n, dO]; target: [n, dU]; prec: [n, dU, dU]; weight: [n].
+    """
+    d = mean(config, params, obs) - target
+    per_point = jnp.einsum("nu,nuv,nv->n", d, prec, d)
+    return jnp.sum(weight * per_point) / jnp.maximum(jnp.sum(weight), 1e-12)
+
+
+def optimizer(config: PolicyConfig) -> optax.GradientTransformation:
+    return optax.adam(config.lr)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def fit(config: PolicyConfig, params: PolicyParams, opt_state, obs: Array, target: Array, prec: Array,
+        weight: Array, key: Array):
+    """`config.steps` Adam steps on minibatches of the weighted regression, then sigma^2 =
+    1 / diag(weighted mean precision). Whitening is left as it is (set it before the first fit).
+
+    Args:
+      params, opt_state: the policy and its Adam state (from `optimizer(config).init(params.net)`).
+      obs: [n, dO] observations; target: [n, dU] action means; prec: [n, dU, dU] precisions;
+      weight: [n] nonnegative point weights (0 leaves a point out).
+      key: PRNG key for the minibatches.
+
+    Returns:
+      (params, opt_state, loss before, loss after) with the losses over all points.
+    """
+    opt = optimizer(config)
+    n = obs.shape[0]
+    p = weight / jnp.sum(weight)
+
+    def loss_fn(net, idx):
+        return weighted_loss(config, params._replace(net=net), obs[idx], target[idx], prec[idx], weight[idx])
+
+    def body(carry, k):
+        net, state = carry
+        idx = jax.random.choice(k, n, (config.batch_size,), p=p)
+        grads = jax.grad(loss_fn)(net, idx)
+        updates, state = opt.update(grads, state, net)
+        return (optax.apply_updates(net, updates), state), None
+
+    everything = jnp.arange(n)
+    before = loss_fn(params.net, everything)
+    (net, opt_state), _ = jax.lax.scan(body, (params.net, opt_state), jax.random.split(key, config.steps))
+    mean_prec = jnp.einsum("n,nuv->uv", p, prec)
+    std = jnp.sqrt(1.0 / jnp.diagonal(mean_prec))
+    params = params._replace(net=net, std=std)
+    return params, opt_state, before, loss_fn(net, everything)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "observe"))
+def linearize(config: PolicyConfig, params: PolicyParams, observe, X: Array) -> LinearGaussian:
+    """The time-varying linear-Gaussian controller closest to the policy at the samples.
+
+    For each step t, K_t is the mean Jacobian d mu_theta(o(x)) / dx over the N sampled states
+    x_nt (automatic differentiation through the observation map), k_t = mean_n (mu(o(x_nt)) -
+    K_t x_nt), and the covariance is diag(sigma^2) plus the covariance of the linear fit's
+    residuals over the samples (how far the policy is from linear there).
+
+    Args:
+      observe: x [dX] -> o [dO] (static; e.g. task.observation).
+      X: [N, T, dX] sampled states.
+
+    Returns:
+      LinearGaussian with K [T, dU, dX], k [T, dU], S [T, dU, dU].
+    """
+    N, T, dX = X.shape
+
+    def mu(x):
+        return mean(config, params, observe(x)[None])[0]
+
+    jac = jax.vmap(jax.vmap(jax.jacfwd(mu)))(X)  # [N, T, dU, dX]
+    U = jax.vmap(jax.vmap(mu))(X)  # [N, T, dU]
+    K = jnp.mean(jac, axis=0)
+    k = jnp.mean(U - jnp.einsum("tux,ntx->ntu", K, X), axis=0)
+    resid = U - jnp.einsum("tux,ntx->ntu", K, X) - k
+    spread = jnp.einsum("ntu,ntv->tuv", resid, resid) / N
+    S = spread + jnp.diag(params.std**2)[None]
+    return from_covariance(K, k, S)
