@@ -101,6 +101,23 @@ def whitening(obs: Array, floor: float = 1e-3) -> tuple[Array, Array]:
     return jnp.mean(obs, axis=0), jnp.maximum(jnp.std(obs, axis=0), floor)
 
 
+def rewhiten(params: PolicyParams, obs: Array, floor: float = 1e-3) -> PolicyParams:
+    """New whitening from observations [n, dO], with the first layer changed so that the
+    policy's mean is the same function of o as before.
+
+    With z = (o - m) / s and the first layer W z + b, new statistics (m', s') keep W z + b
+    for W' = W diag(s' / s) and b' = b + W (m' - m) / s.
+    """
+    m1, s1 = whitening(obs, floor)
+    m0, s0 = params.obs_mean, params.obs_std
+    net = params.net
+    first = net.layers[0]
+    W, b = first.weight, first.bias
+    first = eqx.tree_at(lambda l: (l.weight, l.bias), first, (W * (s1 / s0)[None, :], b + W @ ((m1 - m0) / s0)))
+    net = eqx.tree_at(lambda n: n.layers[0], net, first)
+    return params._replace(net=net, obs_mean=m1, obs_std=s1)
+
+
 def controller_targets(ctrl: LinearGaussian, X: Array) -> tuple[Array, Array]:
     """A controller's action means [N, T, dU] and precisions [T, dU, dU] at states X [N, T, dX]."""
     mu = jnp.einsum("tux,ntx->ntu", ctrl.K, X) + ctrl.k

@@ -120,9 +120,7 @@ def _fit_policy(config: MDGPSConfig, task: Task, state: MDGPSState, ctrl: Linear
     mu, P = jax.vmap(pol.controller_targets)(ctrl, Xj)  # [M, N, T, dU], [M, T, dU, dU]
     prec = jnp.broadcast_to(P[:, None], (M, N) + P.shape[1:])
     obs = task.observation(Xj).reshape(M * N * T, -1)
-    params = state.policy
-    if first:
-        params = params._replace(**dict(zip(("obs_mean", "obs_std"), pol.whitening(obs))))
+    params = pol.rewhiten(state.policy, obs)  # the same function, whitened for the new data
     dU = task.dU
     params, opt_state, before, after = pol.fit(
         config.policy, params, state.opt_state, obs, mu.reshape(-1, dU), prec.reshape(-1, dU, dU),
