@@ -179,31 +179,36 @@ def fit(config: PolicyConfig, params: PolicyParams, opt_state, obs: Array, targe
 
 
 @functools.partial(jax.jit, static_argnames=("config", "observe"))
-def linearize(config: PolicyConfig, params: PolicyParams, observe, X: Array) -> LinearGaussian:
-    """The time-varying linear-Gaussian controller closest to the policy at the samples.
+def linearize(config: PolicyConfig, params: PolicyParams, observe, X: Array, strength: float = 1.0,
+              reg: float = 1e-6) -> LinearGaussian:
+    """The time-varying linear-Gaussian controller that best matches the policy at the samples.
 
-    For each step t, K_t is the mean Jacobian d mu_theta(o(x)) / dx over the N sampled states
-    x_nt (automatic differentiation through the observation map), k_t = mean_n (mu(o(x_nt)) -
-    K_t x_nt), and the covariance is diag(sigma^2) plus the covariance of the linear fit's
-    residuals over the samples (how far the policy is from linear there).
+    A statistical linearization (the reference code's policy prior with one cluster): for
+    each step t a Gaussian over the points [x_nt; mu(o(x_nt))] of the N samples is fitted with
+    a normal-inverse-Wishart prior, the Gaussian of all N T points weighted as `strength`
+    samples (`dynamics.fit_gaussian_niw`), and conditioned on x (`dynamics.condition_gaussian`):
+    K_t, k_t and the residual covariance. The covariance is that plus diag(sigma^2). Unlike
+    the Jacobian at each sample, this averages over where the samples are, which keeps the
+    gains of a piecewise-linear network bounded by how its actions vary across the samples.
 
     Args:
-      observe: x [dX] -> o [dO] (static; e.g. task.observation).
+      observe: x [..., dX] -> o [..., dO] (static; e.g. task.observation).
       X: [N, T, dX] sampled states.
+      strength: pseudo-samples of the pooled prior.
+      reg: added to Sigma_xx before conditioning.
 
     Returns:
       LinearGaussian with K [T, dU, dX], k [T, dU], S [T, dU, dU].
     """
+    from policysearch.dynamics import condition_gaussian, fit_gaussian_niw
+
     N, T, dX = X.shape
-
-    def mu(x):
-        return mean(config, params, observe(x)[None])[0]
-
-    jac = jax.vmap(jax.vmap(jax.jacfwd(mu)))(X)  # [N, T, dU, dX]
-    U = jax.vmap(jax.vmap(mu))(X)  # [N, T, dU]
-    K = jnp.mean(jac, axis=0)
-    k = jnp.mean(U - jnp.einsum("tux,ntx->ntu", K, X), axis=0)
-    resid = U - jnp.einsum("tux,ntx->ntu", K, X) - k
-    spread = jnp.einsum("ntu,ntv->tuv", resid, resid) / N
-    S = spread + jnp.diag(params.std**2)[None]
-    return from_covariance(K, k, S)
+    U = mean(config, params, observe(X))  # [N, T, dU]
+    pts = jnp.concatenate([X, U], axis=-1)  # [N, T, dX + dU]
+    D = pts.shape[-1]
+    ones = jnp.ones(N * T, X.dtype)
+    mu_all, sig_all = fit_gaussian_niw(pts.reshape(-1, D), ones, jnp.zeros(D), jnp.zeros((D, D)), 0.0, 0.0)
+    fit_t = jax.vmap(fit_gaussian_niw, in_axes=(1, None, None, None, None, None))
+    mu, sig = fit_t(pts, jnp.ones(N, X.dtype), mu_all, strength * sig_all, strength, strength)
+    K, k, S = jax.vmap(functools.partial(condition_gaussian, dXU=dX, reg=reg))(mu, sig)
+    return from_covariance(K, k, S + jnp.diag(params.std**2)[None])
