@@ -49,6 +49,7 @@ class MDGPSConfig:
     policy: pol.PolicyConfig = pol.PolicyConfig()
     init_policy_std: float = 1.0  # policy noise before its first fit
     eval_rollouts: int = 1  # rollouts of the policy's mean per condition in `evaluate` (0: none)
+    sample_on_policy: bool = False  # sample the network (with its noise) instead of the controllers
     step_rule: str = "classic"  # step adaptation from the controllers' costs ("classic") or the policy's linearizations ("policy")
 
     def __post_init__(self):
@@ -164,10 +165,11 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         ts, dyn, cost, (bX, bU, count) = trajopt.local_model(tcfg, task, ts, m, X, U, cond_keys[m], times)
         t2 = time.perf_counter()
         lin = pol.linearize(config.policy, state.policy, task.observation, X)
+        sampled = lin if config.sample_on_policy else ctrl_m  # the distribution the samples came from
         step_mult = ts.step_mult[m]
         if bool(ts.has_prev[m]):
             prev_dyn, prev_cost = trajopt._index(ts.prev_dyn, m), trajopt._index(ts.prev_cost, m)
-            if config.step_rule == "policy":
+            if config.step_rule == "policy" or config.sample_on_policy:
                 previous = lqr.estimate_cost(trajopt._index(state.pol_lin, m), prev_dyn, prev_cost)
                 actual = lqr.estimate_cost(lin, dyn, cost)
             else:
@@ -191,7 +193,7 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         ts = ts._replace(
             ctrl=trajopt._set(ts.ctrl, m, upd.ctrl), eta=ts.eta.at[m].set(upd.eta),
             step_mult=ts.step_mult.at[m].set(step_mult), has_prev=ts.has_prev.at[m].set(True),
-            prev_ctrl=trajopt._set(ts.prev_ctrl, m, ctrl_m), prev_dyn=trajopt._set(ts.prev_dyn, m, dyn),
+            prev_ctrl=trajopt._set(ts.prev_ctrl, m, sampled), prev_dyn=trajopt._set(ts.prev_dyn, m, dyn),
             prev_cost=trajopt._set(ts.prev_cost, m, cost), buf_X=ts.buf_X.at[m].set(bX),
             buf_U=ts.buf_U.at[m].set(bU), buf_count=ts.buf_count.at[m].set(count),
         )
