@@ -14,7 +14,7 @@ def test_tasks_and_algos_list_what_exists():
     r = run("tasks")
     assert r.returncode == 0 and "reacher2d-v0" in r.stdout and "final distance" in r.stdout
     r = run("algos")
-    assert r.returncode == 0 and "lqr" in r.stdout
+    assert r.returncode == 0 and "lqr" in r.stdout and "mdgps" in r.stdout
     r = run("tasks", "peg2d")
     assert r.returncode == 0 and "frame_skip" in r.stdout and "control steps per episode" in r.stdout
 

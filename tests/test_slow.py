@@ -22,3 +22,12 @@ def test_lqr_with_gmm_prior_is_robust_across_seeds(tmp_path, seed):
     train(TrainConfig(iterations=10, seed=seed, out=out))
     last = read_metrics(out / "metrics.csv")[-1]
     assert float(last["cond0/metric"]) < 0.05 and float(last["cond1/metric"]) < 0.05, last
+
+
+@pytest.mark.slow
+def test_mdgps_network_policy_reaches_both_reacher2d_targets(tmp_path):
+    """MDGPS with the default config: one network for both targets within 20 iterations."""
+    out = tmp_path / "mdgps"
+    train(TrainConfig(algo="mdgps", iterations=20, seed=0, out=out))
+    last = read_metrics(out / "metrics.csv")[-1]
+    assert float(last["policy/train0"]) < 0.05 and float(last["policy/train1"]) < 0.05, last

@@ -29,6 +29,9 @@ def plot_learning_curve(rows: list[dict], path: Path, title: str, metric_name: s
         ax_m.plot(samples, _floats(rows, f"{c}/metric"), lw=1, alpha=0.6, label=c)
         ax_c.plot(samples, _floats(rows, f"{c}/cost"), lw=1, alpha=0.6, label=c)
     ax_m.plot(samples, _floats(rows, "metric"), "k-o", ms=3, lw=2, label="mean")
+    if rows[0].get("policy/train_metric") not in (None, ""):  # a learned policy's own rollouts
+        ax_m.plot(samples, _floats(rows, "policy/train_metric"), "b-s", ms=3, lw=2, label="policy, train")
+        ax_m.plot(samples, _floats(rows, "policy/test_metric"), "r--s", ms=3, lw=2, label="policy, test")
     ax_c.plot(samples, _floats(rows, "cost"), "k-o", ms=3, lw=2, label="mean")
     for ax, name in ((ax_m, metric_name), (ax_c, "total cost")):
         ax.set_xlabel("samples (rollouts)")

@@ -36,12 +36,14 @@ ACTIVATIONS = {"softplus": jax.nn.softplus, "relu": jax.nn.relu, "tanh": jnp.tan
 class PolicyConfig:
     """The network and its supervised fit."""
 
-    width: int = 40  # hidden units per layer (the paper does not give its width)
-    depth: int = 1  # hidden layers (paper: one)
-    activation: Literal["softplus", "relu", "tanh"] = "softplus"  # paper: soft rectifier log(1 + e^z)
+    # Defaults measured in docs/design.md: the paper's single soft-rectifier layer fits the
+    # controllers too loosely, and ReLU networks extrapolate linearly and ran away in closed loop.
+    width: int = 64  # hidden units per layer (the paper does not give its width)
+    depth: int = 2  # hidden layers (paper: one)
+    activation: Literal["softplus", "relu", "tanh"] = "tanh"  # paper: soft rectifier log(1 + e^z)
     steps: int = 2000  # Adam steps per supervised fit
-    batch_size: int = 25  # points per Adam step (reference code: 25)
-    lr: float = 1e-3  # Adam learning rate (reference code: 1e-3)
+    batch_size: int = 128  # points per Adam step (reference code: 25)
+    lr: float = 3e-3  # Adam learning rate (reference code: 1e-3)
 
     def __post_init__(self):
         checks = [

@@ -130,7 +130,7 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
     label = "initial controllers"
     if cfg.run is not None:
         state, meta = checkpoint.load(Path(cfg.run) / "checkpoint", state)
-        label = f"iteration {meta['iteration']}"
+        label = f"iteration {meta['iteration']}" + (" (the learned policy)" if algo.eval_policy is not None else "")
     conds = task.train_conditions
     shown = algo.policy(state) if algo.eval_policy is None else algo.eval_policy(algo_cfg, state, task)
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, jax.random.PRNGKey(cfg.seed), record=True)
@@ -279,7 +279,7 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
 
     rows = read_metrics(metrics_path)
     plot_learning_curve(rows, out / "learning_curve.png", title=f"{task.id} / {cfg.algo}", metric_name=task.metric_name)
-    console.print(_summary_table(rows, len(conditions), task.metric_name))
+    console.print(_summary_table(rows, len(conditions), task.metric_name, width=console.width))
     console.print(f"wrote {metrics_path}, {out / 'learning_curve.png'}, {out / 'config.json'}")
     return out
 
@@ -298,10 +298,13 @@ def _config_table(resolved: dict) -> Table:
     return table
 
 
-def _summary_table(rows: list[dict], num_conditions: int, metric_name: str) -> Table:
-    table = Table(title=f"learning progress ({metric_name}; c0, c1, ...: per condition)", padding=(0, 1))
+def _summary_table(rows: list[dict], num_conditions: int, metric_name: str, width: int = 100) -> Table:
     policy = bool(rows) and rows[0].get("policy/train_metric") not in (None, "")
     extra = ("pol train", "pol test") if policy else ()
+    if 60 + 10 * (num_conditions + len(extra)) > width:  # per-condition columns stay in metrics.csv
+        num_conditions = 0
+    where = "; c0, c1, ...: per condition" if num_conditions else ""
+    table = Table(title=f"learning progress ({metric_name}{where})", padding=(0, 1))
     for col in ("iter", "samples", "cost", "metric", *(f"c{m}" for m in range(num_conditions)), *extra, "kl", "step",
                 "events"):
         table.add_column(col, justify="right", no_wrap=True)

@@ -7,9 +7,10 @@ descent form of REFERENCE.md sec. 3). Each iteration, from N rollouts of every p
 1. local models: dynamics fitted with the GMM prior and the cost expanded at the samples
    (as `trajopt`);
 2. linearize the policy at the samples: pi_lin,i(u | x) = N(K x + k, S) (`policy.linearize`);
-3. step adaptation from the last iteration's prediction (reference code's MDGPS rule):
-   previous = J(pi_lin_old, old model), predicted = J(p_i, old model), actual =
-   J(pi_lin, new model), with J the Laplace estimate of the expected cost;
+3. step adaptation from the last iteration's prediction, with J the Laplace estimate of the
+   expected cost: "classic" (as lqr) previous = J(p_old, old model), predicted = J(p_i, old
+   model), actual = J(p_i, new model); "policy" (the reference code's rule for sampling the
+   policy) uses pi_lin_old and pi_lin in place of p_old and p_i in previous and actual;
 4. C-step: p_i <- argmin E_p[cost] s.t. KL(p || pi_lin,i) <= eps (the KL-constrained LQR
    with the linearized policy as the reference distribution);
 5. S-step: fit the network to the new controllers' action means at the sampled states,
@@ -25,13 +26,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from policysearch import costs, lqr
+from policysearch import lqr
 from policysearch import policy as pol
 from policysearch.algos import trajopt
 from policysearch.algos.trajopt import LQRConfig, LQRState, NumericalError
@@ -49,8 +50,9 @@ class MDGPSConfig:
     policy: pol.PolicyConfig = pol.PolicyConfig()
     init_policy_std: float = 1.0  # policy noise before its first fit
     eval_rollouts: int = 1  # rollouts of the policy's mean per condition in `evaluate` (0: none)
-    sample_on_policy: bool = False  # sample the network (with its noise) instead of the controllers
-    step_rule: str = "classic"  # step adaptation from the controllers' costs ("classic") or the policy's linearizations ("policy")
+    # Step adaptation from the controllers' predicted and actual costs ("classic", as lqr), or
+    # from the policy's linearizations ("policy", the reference code's rule for sampling the policy).
+    step_rule: Literal["classic", "policy"] = "classic"
 
     def __post_init__(self):
         if self.samples < 2:
@@ -59,6 +61,8 @@ class MDGPSConfig:
             raise ValueError(f"mdgps.init_policy_std={self.init_policy_std} is out of range; allowed: > 0")
         if self.eval_rollouts < 0:
             raise ValueError(f"mdgps.eval_rollouts={self.eval_rollouts} is out of range; allowed: >= 0")
+        if self.step_rule not in ("classic", "policy"):
+            raise ValueError(f"mdgps.step_rule={self.step_rule!r} is not valid; allowed: classic, policy")
 
 
 class MDGPSState(NamedTuple):
@@ -114,7 +118,7 @@ def network_policy(config: MDGPSConfig, state: MDGPSState, task: Task, noise_sca
 
 
 def _fit_policy(config: MDGPSConfig, task: Task, state: MDGPSState, ctrl: LinearGaussian, X: np.ndarray,
-                key: jax.Array, first: bool):
+                key: jax.Array):
     """S-step on samples X [M, N, T, dX] toward the controllers ctrl [M, T, ...]."""
     M, N, T, _ = X.shape
     Xj = jnp.asarray(X)
@@ -144,18 +148,13 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
     first = int(state.iteration) == 0
     if first:  # match the initial controllers first, so that the linearization means something
         t0 = time.perf_counter()
-        state, _, _ = _fit_policy(config, task, state, state.traj.ctrl, traj.X, k_init, first=True)
+        state, _, _ = _fit_policy(config, task, state, state.traj.ctrl, traj.X, k_init)
         times["policy"] += time.perf_counter() - t0
 
     ts = state.traj
-    new_ctrl = []
     for m in range(M):
         X, U = jnp.asarray(traj.X[m]), jnp.asarray(traj.U[m])
-        sample_cost = np.asarray(costs.evaluate(task.cost, X, U)).sum(-1)
-        out[f"cond{m}/cost"] = float(np.mean(sample_cost))
-        out[f"cond{m}/metric"] = trajopt._nanmean(task.metric(traj.X[m], traj.U[m], conds[m]))
-        for name, values in task.metric_extras(traj.X[m], traj.U[m], conds[m]).items():
-            extras.setdefault(f"extra/{name}", []).append(float(np.mean(values)))
+        sample_cost = trajopt.record_samples(task, traj, m, conds[m], out, extras)
         ctrl_m = trajopt._index(ts.ctrl, m)
         if traj.diverged[m].any() or not np.all(np.isfinite(sample_cost)):
             events.append(f"cond{m}:diverged")
@@ -165,11 +164,10 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         ts, dyn, cost, (bX, bU, count) = trajopt.local_model(tcfg, task, ts, m, X, U, cond_keys[m], times)
         t2 = time.perf_counter()
         lin = pol.linearize(config.policy, state.policy, task.observation, X)
-        sampled = lin if config.sample_on_policy else ctrl_m  # the distribution the samples came from
         step_mult = ts.step_mult[m]
         if bool(ts.has_prev[m]):
             prev_dyn, prev_cost = trajopt._index(ts.prev_dyn, m), trajopt._index(ts.prev_cost, m)
-            if config.step_rule == "policy" or config.sample_on_policy:
+            if config.step_rule == "policy":
                 previous = lqr.estimate_cost(trajopt._index(state.pol_lin, m), prev_dyn, prev_cost)
                 actual = lqr.estimate_cost(lin, dyn, cost)
             else:
@@ -193,12 +191,11 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         ts = ts._replace(
             ctrl=trajopt._set(ts.ctrl, m, upd.ctrl), eta=ts.eta.at[m].set(upd.eta),
             step_mult=ts.step_mult.at[m].set(step_mult), has_prev=ts.has_prev.at[m].set(True),
-            prev_ctrl=trajopt._set(ts.prev_ctrl, m, sampled), prev_dyn=trajopt._set(ts.prev_dyn, m, dyn),
+            prev_ctrl=trajopt._set(ts.prev_ctrl, m, ctrl_m), prev_dyn=trajopt._set(ts.prev_dyn, m, dyn),
             prev_cost=trajopt._set(ts.prev_cost, m, cost), buf_X=ts.buf_X.at[m].set(bX),
             buf_U=ts.buf_U.at[m].set(bU), buf_count=ts.buf_count.at[m].set(count),
         )
         state = state._replace(pol_lin=trajopt._set(state.pol_lin, m, lin))
-        new_ctrl.append(m)
         out[f"cond{m}/kl"] = float(upd.kl)
         out[f"cond{m}/dual_iters"] = int(upd.iterations)
     state = state._replace(traj=ts)
@@ -210,30 +207,13 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
     if ok.any():
         sel = np.flatnonzero(ok)
         ctrl = jax.tree.map(lambda a: a[sel], ts.ctrl)
-        state, loss_before, loss_after = _fit_policy(config, task, state, ctrl, traj.X[sel], k_fit, first=False)
+        state, loss_before, loss_after = _fit_policy(config, task, state, ctrl, traj.X[sel], k_fit)
     times["policy"] += time.perf_counter() - t0
 
-    for m in range(M):
-        out[f"cond{m}/eta"] = float(ts.eta[m])
-        out[f"cond{m}/step_mult"] = float(ts.step_mult[m])
     state = state._replace(iteration=state.iteration + 1, samples=state.samples + M * N,
                            env_steps=state.env_steps + M * N * T)
-    metrics = {
-        "cost": float(np.nanmean([out[f"cond{m}/cost"] for m in range(M)])),
-        "metric": float(np.nanmean([out[f"cond{m}/metric"] for m in range(M)])),
-        "eta": float(np.mean(ts.eta)),
-        "step_mult": float(np.mean(ts.step_mult)),
-        "kl": trajopt._mean_finite([out[f"cond{m}/kl"] for m in range(M)]),
-        "events": ";".join(events),
-        **{k: float(np.mean(v)) for k, v in extras.items()},
-        "policy/loss_before": loss_before,
-        "policy/loss_after": loss_after,
-        "time/gmm_s": times["gmm"],
-        "time/dynamics_s": times["dynamics"],
-        "time/traj_s": times["traj"],
-        "time/policy_s": times["policy"],
-        **out,
-    }
+    metrics = trajopt.summarize(ts, out, extras, events, times)
+    metrics.update({"policy/loss_before": loss_before, "policy/loss_after": loss_after})
     return state, metrics
 
 

@@ -277,12 +277,7 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
 
     for m in range(M):
         X, U = jnp.asarray(traj.X[m]), jnp.asarray(traj.U[m])
-        sample_cost = np.asarray(costs.evaluate(task.cost, X, U)).sum(-1)  # [N]
-        out[f"cond{m}/cost"] = float(np.mean(sample_cost))
-        # nanmean: a task may leave a rollout out of its metric (the walker's fallen rollouts).
-        out[f"cond{m}/metric"] = _nanmean(task.metric(traj.X[m], traj.U[m], conds[m]))
-        for name, values in task.metric_extras(traj.X[m], traj.U[m], conds[m]).items():
-            extras.setdefault(f"extra/{name}", []).append(float(np.mean(values)))
+        sample_cost = record_samples(task, traj, m, conds[m], out, extras)
         ctrl_m = _index(state.ctrl, m)
 
         if traj.diverged[m].any() or not np.all(np.isfinite(sample_cost)):
@@ -336,15 +331,34 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
         out[f"cond{m}/kl"] = float(upd.kl)
         out[f"cond{m}/dual_iters"] = int(upd.iterations)
 
-    for m in range(M):
-        out[f"cond{m}/eta"] = float(state.eta[m])
-        out[f"cond{m}/step_mult"] = float(state.step_mult[m])
     state = state._replace(
         iteration=state.iteration + 1,
         samples=state.samples + M * N,
         env_steps=state.env_steps + M * N * T,
     )
-    metrics = {
+    return state, summarize(state, out, extras, events, times)
+
+
+def record_samples(task: Task, traj: Trajectories, m: int, condition, out: dict, extras: dict) -> np.ndarray:
+    """Condition m's sample cost and metric into out (cond{m}/cost, cond{m}/metric) and its
+    metric extras appended to extras; returns the samples' total costs [N]."""
+    X, U = jnp.asarray(traj.X[m]), jnp.asarray(traj.U[m])
+    sample_cost = np.asarray(costs.evaluate(task.cost, X, U)).sum(-1)  # [N]
+    out[f"cond{m}/cost"] = float(np.mean(sample_cost))
+    # nanmean: a task may leave a rollout out of its metric (the walker's fallen rollouts).
+    out[f"cond{m}/metric"] = _nanmean(task.metric(traj.X[m], traj.U[m], condition))
+    for name, values in task.metric_extras(traj.X[m], traj.U[m], condition).items():
+        extras.setdefault(f"extra/{name}", []).append(float(np.mean(values)))
+    return sample_cost
+
+
+def summarize(state: LQRState, out: dict, extras: dict, events: list[str], times: dict[str, float]) -> dict:
+    """An iteration's metrics row: the means over conditions, then every per-condition entry."""
+    M = state.eta.shape[0]
+    for m in range(M):
+        out[f"cond{m}/eta"] = float(state.eta[m])
+        out[f"cond{m}/step_mult"] = float(state.step_mult[m])
+    return {
         "cost": float(np.nanmean([out[f"cond{m}/cost"] for m in range(M)])),
         "metric": float(np.nanmean([out[f"cond{m}/metric"] for m in range(M)])),
         "eta": float(np.mean(state.eta)),
@@ -352,12 +366,9 @@ def step(config: LQRConfig, task: Task, state: LQRState, traj: Trajectories, spl
         "kl": _mean_finite([out[f"cond{m}/kl"] for m in range(M)]),
         "events": ";".join(events),
         **{k: float(np.mean(v)) for k, v in extras.items()},
-        "time/gmm_s": times["gmm"],
-        "time/dynamics_s": times["dynamics"],
-        "time/traj_s": times["traj"],
+        **{f"time/{k}_s": v for k, v in times.items()},
         **out,
     }
-    return state, metrics
 
 
 def _reject(config: LQRConfig, state: LQRState, m: int) -> LQRState:

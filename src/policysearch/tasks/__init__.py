@@ -21,6 +21,7 @@ from policysearch.tasks.base import Condition, ModelError, Task
 
 _REGISTRY: dict[str, str] = {
     "reacher2d-v0": "policysearch.tasks.reacher2d:Reacher2D",
+    "pointmass-v0": "policysearch.tasks.pointmass:PointMass",
     "octopus-v0": "policysearch.tasks.octopus:Octopus",
     "peg2d-v0": "policysearch.tasks.peg:Peg2D",
     "peg3d-v0": "policysearch.tasks.peg:Peg3D",
