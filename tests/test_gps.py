@@ -100,3 +100,27 @@ def test_render_shows_the_learned_network(pointmass_run, tmp_path):
     path = render(RenderConfig(out=tmp_path / "policy.gif", run=pointmass_run, width=64, height=48))
     frames = iio.imread(path)
     assert frames.shape[0] == 50 and frames.shape[2] == 4 * 64  # T frames, the 4 training starts side by side
+
+
+def test_a_nonfinite_policy_fit_keeps_the_last_network_and_is_logged(monkeypatch):
+    from policysearch import tasks
+    from policysearch.sampler import LockstepSampler
+
+    task = tasks.make("pointmass")
+    cfg = gps.MDGPSConfig(policy=pol.PolicyConfig(steps=10))
+    state = gps.init(cfg, task, jax.random.PRNGKey(0))
+    traj = LockstepSampler().sample(task, gps.policy(state), task.train_conditions, cfg.samples, jax.random.PRNGKey(1))
+    state, _ = gps.step(cfg, task, state, traj)  # a normal first iteration
+    real_fit = pol.fit
+
+    def broken_fit(*args, **kwargs):
+        params, opt_state, before, after = real_fit(*args, **kwargs)
+        return jax.tree.map(lambda a: a * jnp.nan, params), opt_state, before, after * jnp.nan
+
+    monkeypatch.setattr(pol, "fit", broken_fit)
+    traj = LockstepSampler().sample(task, gps.policy(state), task.train_conditions, cfg.samples, jax.random.PRNGKey(2))
+    new, metrics = gps.step(cfg, task, state, traj)
+    assert "policy:nonfinite_fit" in metrics["events"]
+    for a, b in zip(jax.tree.leaves(new.policy), jax.tree.leaves(state.policy)):
+        np.testing.assert_array_equal(a, b)
+    assert int(new.iteration) == 2

@@ -131,6 +131,8 @@ def _fit_policy(config: MDGPSConfig, task: Task, state: MDGPSState, ctrl: Linear
         config.policy, params, state.opt_state, obs, mu.reshape(-1, dU), prec.reshape(-1, dU, dU),
         jnp.ones(M * N * T), key,
     )
+    if not (trajopt._finite(params) and trajopt._finite(opt_state)):
+        return state, float(before), float("nan")  # keep the last good network; the caller logs it
     return state._replace(policy=params, opt_state=opt_state), float(before), float(after)
 
 
@@ -208,6 +210,8 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         sel = np.flatnonzero(ok)
         ctrl = jax.tree.map(lambda a: a[sel], ts.ctrl)
         state, loss_before, loss_after = _fit_policy(config, task, state, ctrl, traj.X[sel], k_fit)
+        if not np.isfinite(loss_after):
+            events.append("policy:nonfinite_fit")
     times["policy"] += time.perf_counter() - t0
 
     state = state._replace(iteration=state.iteration + 1, samples=state.samples + M * N,
