@@ -119,3 +119,32 @@ def test_missing_or_malformed_model_is_a_clear_error(tmp_path):
     with pytest.raises(ModelError, match="is malformed"):
         load_model(str(bad))
     assert load_model("reacher2d.xml").nu == 2
+
+
+def test_mujoco_warnings_go_to_logging_and_still_count(task, caplog):
+    import logging
+
+    import policysearch.sampler  # noqa: F401  (installs the warning handler)
+
+    cond = task.train_conditions[0]
+    model = task.model(cond)
+    data = mujoco.MjData(model)
+    task.reset(model, data, cond)
+    data.ctrl[:] = 1e9  # enormous torques: MuJoCo reports a bad QACC and resets
+    with caplog.at_level(logging.DEBUG, logger="policysearch.mujoco"):
+        for _ in range(5):
+            mujoco.mj_step(model, data)
+    assert data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number > 0
+    assert any("QACC" in r.getMessage() for r in caplog.records)
+
+
+def test_a_command_mujoco_refuses_marks_the_rollout_diverged(task):
+    """Commands over 1e10 are zeroed by MuJoCo (BADCTRL); the rollout must not pass as fine."""
+
+    def huge(t, x, noise):
+        u = np.zeros(x.shape[:2] + (task.dU,))
+        u[0, 0] = 1e12 if t == 3 else 0.0
+        return u
+
+    traj = LockstepSampler().sample(task, huge, task.train_conditions, 2, jax.random.PRNGKey(0))
+    assert traj.diverged[0, 0] and not traj.diverged[0, 1] and not traj.diverged[1].any()

@@ -17,6 +17,7 @@ releases the GIL while stepping). A Ray or MJX backend implements the same
 from __future__ import annotations
 
 import dataclasses
+import logging
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal, NamedTuple, Protocol, Sequence
 
@@ -27,6 +28,26 @@ import numpy as np
 from policysearch.lingauss import LinearGaussian
 from policysearch.tasks.base import Condition, Physics, Task
 
+
+LOG = logging.getLogger("policysearch.mujoco")
+
+
+def _mujoco_warning(message: str) -> None:
+    LOG.debug("%s", message.strip())
+
+
+# MuJoCo prints each warning (e.g. "Nan, Inf or huge value in QACC") to the terminal, on top
+# of the progress bar. The sampler reads the same warnings from MjData.warning and reports
+# them as diverged rollouts in the metrics' events, so the text goes to Python logging.
+mujoco.set_mju_user_warning(_mujoco_warning)
+
+UNSTABLE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,  # MuJoCo reset the simulation
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADCTRL,  # a command over 1e10 (or NaN): MuJoCo zeroed it
+)
+"""MuJoCo warnings that mark a rollout as diverged."""
 
 RECORD_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 """What record=True saves each step: everything mj_step reads, warm start included, so a
@@ -122,7 +143,7 @@ class LockstepSampler:
         def read_physics(t):
             for idx, (model, d) in enumerate(jobs):
                 mujoco.mj_getState(model, d, physics[idx // n, idx % n, t], spec)
-        bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
+        bad = [int(w) for w in UNSTABLE_WARNINGS]
 
         def read_state() -> np.ndarray:
             x = np.empty((M, n, dX))
@@ -155,7 +176,7 @@ class LockstepSampler:
             else:
                 list(self._pool.map(step, work))
             for idx, (_, d) in enumerate(jobs):
-                if d.warning[bad_qacc].number > 0:
+                if any(d.warning[w].number > 0 for w in bad):
                     alive.flat[idx] = False
             x = read_state()
         u = policy(T - 1, X[:, :, T - 1], noise[:, :, T - 1])
