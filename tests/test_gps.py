@@ -124,3 +124,29 @@ def test_a_nonfinite_policy_fit_keeps_the_last_network_and_is_logged(monkeypatch
     for a, b in zip(jax.tree.leaves(new.policy), jax.tree.leaves(state.policy)):
         np.testing.assert_array_equal(a, b)
     assert int(new.iteration) == 2
+
+
+def test_a_c_step_without_a_positive_definite_solution_falls_back_and_is_logged(monkeypatch):
+    from policysearch import lqr, tasks
+    from policysearch.sampler import LockstepSampler
+
+    task = tasks.make("pointmass")
+    cfg = gps.MDGPSConfig(policy=pol.PolicyConfig(steps=10))
+    state = gps.init(cfg, task, jax.random.PRNGKey(0))
+    sampler = LockstepSampler()
+    traj = sampler.sample(task, gps.policy(state), task.train_conditions, cfg.samples, jax.random.PRNGKey(1))
+    state, _ = gps.step(cfg, task, state, traj)
+    real = lqr.kl_constrained_update
+
+    def no_pd(cost, dyn, prev, eta0, epsilon, cfg=lqr.DualConfig()):
+        upd = real(cost, dyn, prev, eta0, epsilon)
+        return upd._replace(pd_failed=np.bool_(True), converged=np.bool_(False), fail_t=np.int64(9))
+
+    # Every update fails, the fallback's too, so each condition keeps its last accepted controller.
+    monkeypatch.setattr(gps.lqr, "kl_constrained_update", no_pd)
+    traj = sampler.sample(task, gps.policy(state), task.train_conditions, cfg.samples, jax.random.PRNGKey(2))
+    new, metrics = gps.step(cfg, task, state, traj)
+    assert metrics["events"].split(";") == [f"cond{m}:no_pd_t9" for m in range(4)]
+    assert np.all(np.asarray(new.traj.step_mult) < np.asarray(state.traj.step_mult))  # the steps shrank
+    for a, b in zip(jax.tree.leaves(new.traj.ctrl), jax.tree.leaves(state.traj.prev_ctrl)):
+        np.testing.assert_array_equal(a, b)

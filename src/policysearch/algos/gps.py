@@ -35,7 +35,7 @@ import numpy as np
 from policysearch import lqr
 from policysearch import policy as pol
 from policysearch.algos import trajopt
-from policysearch.algos.trajopt import LQRConfig, LQRState, NumericalError
+from policysearch.algos.trajopt import LQRConfig, LQRState
 from policysearch.lingauss import LinearGaussian
 from policysearch.sampler import Sampler, Trajectories
 from policysearch.tasks.base import Task
@@ -181,12 +181,13 @@ def step(config: MDGPSConfig, task: Task, state: MDGPSState, traj: Trajectories)
         upd = lqr.kl_constrained_update(cost, dyn, lin, ts.eta[m], tcfg.kl_step * step_mult * T)
         jax.block_until_ready(upd)
         times["traj"] += time.perf_counter() - t2
-        if bool(upd.pd_failed) and trajopt._finite(dyn):
-            raise NumericalError(
-                f"condition {m} ({conds[m].name}): no positive-definite Q_uu at time step "
-                f"{int(upd.fail_t)} even at eta={float(upd.eta):.3g}"
-            )
-        if bool(upd.pd_failed) or not trajopt._finite(upd.ctrl) or not bool(upd.converged):
+        if bool(upd.pd_failed):
+            # Unlike lqr's, this reference is the policy's linearization, which can be badly
+            # conditioned for an iteration; the condition falls back as for a rejected update.
+            events.append(f"cond{m}:no_pd_t{int(upd.fail_t)}")
+            ts = trajopt._reject(tcfg, ts, m)
+            continue
+        if not trajopt._finite(upd.ctrl) or not bool(upd.converged):
             events.append(f"cond{m}:{'kl_unmet' if trajopt._finite(upd.ctrl) else 'nonfinite_update'}")
             ts = trajopt._reject(tcfg, ts, m)
             continue
