@@ -56,25 +56,12 @@ class TrainConfig:
 
 
 def config_from_dict(d: dict) -> TrainConfig:
-    """Rebuilds a TrainConfig from its config.json."""
-    kwargs = {}
-    for f in dataclasses.fields(TrainConfig):
-        if f.name not in d:
-            continue
-        default = f.default
-        if dataclasses.is_dataclass(default):
-            kwargs[f.name] = _dataclass_from_dict(type(default), d[f.name])
-        elif f.name == "out":
-            kwargs[f.name] = Path(d[f.name])
-        elif f.name == "task_options":
-            kwargs[f.name] = tuple(d[f.name])
-        else:
-            kwargs[f.name] = d[f.name]
-    return TrainConfig(**kwargs)
+    """Rebuilds a TrainConfig from its config.json (keys that are not fields are ignored)."""
+    return _dataclass_from_dict(TrainConfig, d)
 
 
 def _dataclass_from_dict(cls, d: dict):
-    """cls(**d) with nested config dataclasses rebuilt too, and JSON lists back to tuples."""
+    """cls(**d) with nested config dataclasses rebuilt too, paths as Path and JSON lists as tuples."""
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in d:
@@ -82,6 +69,8 @@ def _dataclass_from_dict(cls, d: dict):
         value = d[f.name]
         if dataclasses.is_dataclass(f.default):
             value = _dataclass_from_dict(type(f.default), value)
+        elif isinstance(f.default, Path):
+            value = Path(value)
         elif isinstance(value, list):
             value = tuple(value)
         kwargs[f.name] = value
