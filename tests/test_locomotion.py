@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from policysearch import tasks
+from policysearch.render import snapshot
 from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSampler
 from policysearch.tasks import locomotion
 from policysearch.tasks.base import Physics
@@ -65,12 +66,7 @@ def test_task_loads_steps_and_renders(task):
     model = task.model(cond)
     data = mujoco.MjData(model)
     task.reset(model, data, cond)
-    renderer = mujoco.Renderer(model, 48, 64)
-    try:
-        renderer.update_scene(data, camera=task.camera)
-        frame = renderer.render()
-    finally:
-        renderer.close()
+    frame = snapshot(model, data, task.camera, width=64, height=48)
     assert frame.shape == (48, 64, 3) and frame.std() > 5
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from policysearch import tasks
+from policysearch.render import snapshot
 from policysearch.algos import trajopt
 from policysearch.sampler import RECORD_SPEC, LockstepSampler
 from policysearch.tasks.base import Physics
@@ -50,15 +51,11 @@ def test_loads_steps_and_renders(task):
     model = task.model(cond)
     data = mujoco.MjData(model)
     task.reset(model, data, cond)
-    renderer = mujoco.Renderer(model, 120, 160)
-    renderer.update_scene(data, camera=task.camera)
-    straight = renderer.render().copy()
+    straight = snapshot(model, data, task.camera, width=160, height=120)
     data.ctrl[0::2], data.ctrl[1::2] = 1.0, -1.0  # all left muscles contract, right ones relax
     mujoco.mj_step(model, data, nstep=100)
     mujoco.mj_forward(model, data)
-    renderer.update_scene(data, camera=task.camera)
-    bent = renderer.render().copy()
-    renderer.close()
+    bent = snapshot(model, data, task.camera, width=160, height=120)
     assert straight.shape == (120, 160, 3) and straight.std() > 5
     assert np.abs(straight.astype(float) - bent).mean() > 0.5  # the arm moved on screen
     assert np.all(np.isfinite(data.qpos)) and data.site("tip").xpos[1] > 0.1  # bent to the left

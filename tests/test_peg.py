@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from policysearch import tasks
+from policysearch.render import snapshot
 from policysearch.algos import trajopt
 from policysearch.run import TrainConfig, read_metrics, train
 from policysearch.sampler import RECORD_SPEC, LockstepSampler
@@ -63,12 +64,7 @@ def test_loads_steps_and_renders(task):
     data.ctrl[:] = 1.0
     mujoco.mj_step(model, data, nstep=task.frame_skip * 5)
     assert np.all(np.isfinite(data.qpos)) and not np.allclose(data.qpos, q0)
-    renderer = mujoco.Renderer(model, 120, 160)
-    try:
-        renderer.update_scene(data, camera=task.camera)
-        image = renderer.render()
-    finally:
-        renderer.close()
+    image = snapshot(model, data, task.camera, width=160, height=120)
     assert image.shape == (120, 160, 3) and image.std() > 5  # a scene, not a blank frame
 
 

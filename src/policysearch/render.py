@@ -41,6 +41,17 @@ def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer
         ) from None
 
 
+def snapshot(model: mujoco.MjModel, data: mujoco.MjData, camera: str | int = -1, width: int = 320,
+             height: int = 240) -> np.ndarray:
+    """One frame [height, width, 3] (uint8) of data's current state from `camera`."""
+    renderer = _renderer(model, height, width)
+    try:
+        renderer.update_scene(data, camera=camera)
+        return renderer.render().copy()
+    finally:
+        renderer.close()
+
+
 def frames(
     task: Task,
     traj: Trajectories,
