@@ -51,6 +51,13 @@ OK, DIVERGED, NONFINITE, KL_UNMET, NO_PD = range(5)
 EVENTS = {DIVERGED: "diverged", NONFINITE: "nonfinite_update", KL_UNMET: "kl_unmet", NO_PD: "no_pd"}
 """Status codes of `Info.status` and the event names the metrics log for them."""
 
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""XLA options of the core's compiled programs. XLA's CPU fusion emitters (its default)
+take twice as long to compile these loop-heavy float64 programs and run them no faster: the
+`lqr` update of a 13-link chain compiled in 3.0-3.9 s instead of 5.2-6.2 s and ran in 52-57
+ms instead of 59 ms (docs/design.md, "Compile time"). Network training keeps the default,
+which runs its dense layers faster."""
+
 
 class TrajState(NamedTuple):
     """The controllers and their history, every field with a leading condition axis M.
@@ -180,7 +187,7 @@ class LocalModel(NamedTuple):
     bad_samples: jax.Array  # [] bool: a sample diverged or its cost is not finite
 
 
-@functools.partial(jax.jit, static_argnames=("config", "cost_fn"))
+@functools.partial(jax.jit, static_argnames=("config", "cost_fn"), compiler_options=COMPILER_OPTIONS)
 def update(
     config: TrajConfig,
     cost_fn,
@@ -216,19 +223,18 @@ def update(
     return improve(config, state, model, reference, anchor)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "cost_fn"))
 def local_models(config: TrajConfig, cost_fn, state: TrajState, X, U, diverged, goal, key) -> LocalModel:
-    """Every condition's local model (arguments as `update`'s), one after another in one
-    program (`lax.map`: compiled once for any number of conditions)."""
+    """Every condition's local model (arguments as `update`'s), one after another (`lax.map`:
+    traced once for any number of conditions). Traced inside `update`'s program."""
     one = functools.partial(_local_model_one, config, cost_fn)
     return jax.lax.map(lambda a: one(*a), (state, X, U, diverged, goal, jax.random.split(key, X.shape[0])))
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
 def improve(config: TrajConfig, state: TrajState, model: LocalModel, reference: LinearGaussian,
             anchor: LinearGaussian | None = None) -> tuple[TrajState, Info]:
     """Step adaptation, the KL-constrained update and accept/reject for every condition,
-    from its local model (`local_models`); arguments as `update`'s."""
+    from its local model (`local_models`); arguments as `update`'s. Traced inside `update`'s
+    program."""
     one = functools.partial(_improve_one, config)
     return jax.lax.map(lambda a: one(*a), (state, model, reference, anchor))
 
