@@ -49,7 +49,7 @@ def test_round_trip_is_exact_with_dtypes_and_metadata(tmp_path):
     assert checkpoint.exists(tmp_path / "ckpt")
     loaded, meta_loaded = checkpoint.load(tmp_path / "ckpt", make_state(0))
     assert type(loaded) is State and type(loaded.inner) is Inner and meta_loaded == meta
-    for name, a, b in zip(checkpoint._names(state), jax.tree.leaves(state), jax.tree.leaves(loaded)):
+    for name, a, b in zip(checkpoint.leaf_names(state), jax.tree.leaves(state), jax.tree.leaves(loaded)):
         assert np.asarray(a).dtype == np.asarray(b).dtype, name
         np.testing.assert_array_equal(a, b, err_msg=name)
     assert loaded.key.dtype == jnp.uint32 and loaded.inner.flag.dtype == jnp.bool_
@@ -71,7 +71,7 @@ def test_metadata_travels_inside_the_npz(tmp_path):
 
 def test_missing_array_is_reported(tmp_path):
     state = make_state()
-    arrays = {n: np.asarray(a) for n, a in zip(checkpoint._names(state), jax.tree.leaves(state))}
+    arrays = {n: np.asarray(a) for n, a in zip(checkpoint.leaf_names(state), jax.tree.leaves(state))}
     del arrays["inner.x"]
     arrays[checkpoint.META_KEY] = np.asarray("{}")
     np.savez(tmp_path / "ckpt.npz", **arrays)

@@ -187,7 +187,7 @@ def test_initial_controller_is_an_antagonistic_bend_servo(task):
 def test_bad_config_is_a_clear_error():
     with pytest.raises(ValueError, match="links_per_compartment >= 2"):
         Octopus(OctopusConfig(links_per_compartment=1))
-    with pytest.raises(ValueError, match="compartments >= 1"):
+    with pytest.raises(ValueError, match="compartments=0 is out of range; allowed: > 0"):
         Octopus(OctopusConfig(compartments=0))
 
 

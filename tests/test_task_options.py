@@ -24,7 +24,7 @@ def test_configure_parses_each_field_by_its_type():
         (["nope=1"], "has no option 'nope'; valid options: T, frame_skip"),
         (["T=2.5"], "T='2.5' of reacher2d-v0 is not a valid int"),
         (["frame_skip=0"], "frame_skip=0 of reacher2d-v0 is out of range; allowed: >= 1"),
-        (["wu=nan"], "wu=nan of reacher2d-v0 is NaN"),
+        (["wu=nan"], "wu=nan is not finite; allowed: finite numbers >= 0 (task reacher2d-v0)"),
     ],
 )
 def test_configure_rejects_bad_items_with_one_line(items, message):

@@ -21,6 +21,15 @@ from pathlib import Path
 GL_DEFAULTED = "MUJOCO_GL" not in os.environ
 """Whether MUJOCO_GL was set here (not by the user): commands that never render may switch it off."""
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a screen
+GL_VALUES = ("egl", "osmesa", "glx", "glfw", "disable")
+"""The MUJOCO_GL values MuJoCo accepts on Linux (with its synonyms of enable and disable)."""
+_GL_ACCEPTED = GL_VALUES + ("", "enable", "enabled", "on", "true", "1", "disabled", "off", "false", "0", "wgl", "cgl")
+GL_INVALID = None if os.environ["MUJOCO_GL"].lower().strip() in _GL_ACCEPTED else os.environ["MUJOCO_GL"]
+"""The user's MUJOCO_GL when MuJoCo would refuse it (None otherwise). MuJoCo raises on import
+for such a value, so it is switched to "disable" here: commands that do not render work,
+and rendering says what is wrong (`policysearch.render`)."""
+if GL_INVALID is not None:
+    os.environ["MUJOCO_GL"] = "disable"
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import sys  # noqa: E402

@@ -1,7 +1,7 @@
 """Safe checkpoints of state pytrees: arrays in .npz (no pickle), metadata in JSON.
 
-`save(path, state, meta)` writes `path.npz` atomically (a temporary file, then a
-rename), so a run killed mid-save keeps its last complete checkpoint. The metadata
+`save(path, state, meta)` writes `path.npz` atomically (a temporary file, fsync, then a
+rename: `rundir.write_bytes`), so a run killed mid-save keeps its last complete checkpoint. The metadata
 travels inside the npz (as a JSON string under `__meta__`, a plain unicode array),
 so arrays and metadata can never come from different saves; `path.json` is a copy
 for people and tools. `load(path, template)` fills a template pytree of the same
@@ -15,8 +15,8 @@ named like the metadata) raises `CheckpointError` with one line that names the f
 
 from __future__ import annotations
 
+import io
 import json
-import os
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -37,7 +37,8 @@ META_KEY = "__meta__"
 _LIST_AT_MOST = 5
 
 
-def _names(tree) -> list[str]:
+def leaf_names(tree) -> list[str]:
+    """The dotted path of every leaf of a pytree (the checkpoint's array names)."""
     paths, _ = zip(*jax.tree_util.tree_flatten_with_path(tree)[0]) if jax.tree.leaves(tree) else ((), ())
     return [jax.tree_util.keystr(p, simple=True, separator=".") for p in paths]
 
@@ -49,7 +50,7 @@ def _listing(names) -> str:
 
 
 def _flat_arrays(state: Any) -> dict[str, np.ndarray]:
-    names = _names(state)
+    names = leaf_names(state)
     if META_KEY in names:
         raise CheckpointError(f"the state has a leaf named {META_KEY!r}, which checkpoints reserve for the metadata")
     if len(set(names)) != len(names):
@@ -62,8 +63,11 @@ def save(path: str | Path, state: Any, meta: dict | None = None) -> None:
     """Writes `path.npz` (arrays and metadata) and its metadata copy `path.json`.
 
     Raises CheckpointError (before writing anything) when a leaf is named `__meta__`, two
-    leaves have the same name, or the metadata is not JSON.
+    leaves have the same name, or the metadata is not JSON; rundir.RunDirError when a file
+    cannot be written (the old checkpoint is then left as it was).
     """
+    from policysearch import rundir
+
     path = Path(path)
     arrays = _flat_arrays(state)
     try:
@@ -71,14 +75,14 @@ def save(path: str | Path, state: Any, meta: dict | None = None) -> None:
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint metadata for {path.with_suffix('.npz')} is not JSON: {e}") from None
     arrays[META_KEY] = np.asarray(meta_json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".npz.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path.with_suffix(".npz"))
-    tmp_json = path.with_suffix(".json.tmp")
-    tmp_json.write_text(json.dumps(meta or {}, indent=2, sort_keys=True))
-    os.replace(tmp_json, path.with_suffix(".json"))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise rundir.RunDirError(f"cannot create {rundir.describe(e)}") from None
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    rundir.write_bytes(path.with_suffix(".npz"), buf.getvalue())
+    rundir.write_text(path.with_suffix(".json"), json.dumps(meta or {}, indent=2, sort_keys=True))
 
 
 def exists(path: str | Path) -> bool:
@@ -119,7 +123,7 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     npz = path.with_suffix(".npz")
     if not npz.is_file():
         raise CheckpointError(f"no checkpoint at {npz}")
-    names, refs = _names(template), jax.tree.leaves(template)
+    names, refs = leaf_names(template), jax.tree.leaves(template)
     try:
         data = np.load(npz, allow_pickle=False)
         if not isinstance(data, np.lib.npyio.NpzFile):  # a lone .npy array under the npz name

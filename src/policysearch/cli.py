@@ -11,7 +11,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import io
+import os
 import re
+import signal
 import sys
 from contextlib import redirect_stderr, redirect_stdout
 
@@ -99,21 +101,25 @@ def _config(cls, args: list[str], prog: str):
     return cfg
 
 
-def _run_guarded(fn, cfg, resume_hint: str | None = None) -> None:
+def _run_guarded(fn, cfg) -> None:
     """Runs a command, turning the project's own errors into one line and an exit code.
 
-    Any other exception is a bug: it propagates with its traceback (exit code 1)."""
+    Any other exception is a bug: it propagates with its traceback (exit code 1).
+    RuntimeWarnings and matplotlib's warnings are kept off stderr (a run logs its numerical
+    trouble as events in metrics.csv)."""
+    import warnings
+
     from policysearch.errors import InputError, RunError
 
     try:
-        fn(cfg)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.filterwarnings("ignore", module="matplotlib")
+            fn(cfg)
     except RunError as e:
         _fail(str(e), EXIT_RUN_FAILED)
     except InputError as e:
         _fail(str(e))
-    except KeyboardInterrupt:
-        print(resume_hint or "interrupted", file=sys.stderr)
-        sys.exit(130)
 
 
 def _chosen_algo(args: list[str]) -> str:
@@ -193,8 +199,7 @@ def _train(args: list[str]) -> None:
     import policysearch
 
     policysearch.enable_compilation_cache()
-    hint = f"interrupted; the last completed iteration is saved in {cfg.out}; rerun the same command to resume"
-    _run_guarded(train, cfg, hint)
+    _run_guarded(train, cfg)
 
 
 def _render(args: list[str]) -> None:
@@ -280,7 +285,25 @@ def _algos(args: list[str]) -> None:
 COMMANDS = {"train": _train, "render": _render, "tasks": _tasks, "algos": _algos}
 
 
+def _on_interrupt(signum, frame) -> None:
+    """Ctrl-C: one line saying what is saved, and exit code 130 at once.
+
+    Exiting at once is safe at any moment: every file of a run directory is replaced
+    atomically, the checkpoint after the metrics row, and the lock goes with the process. (A
+    KeyboardInterrupt could land in a callback that swallows it, such as JAX's garbage
+    collection hook, and the run would go on.)"""
+    try:
+        describe = getattr(sys.modules.get("policysearch.run"), "interrupt_message", None)  # None while importing
+        message = describe() if describe is not None else "interrupted"
+        sys.stderr.write(f"policysearch: {message}\n")
+        sys.stderr.flush()
+    finally:
+        os._exit(130)
+
+
 def main(argv: list[str] | None = None) -> None:
+    if argv is None:  # the command line itself (not a call from Python code, which keeps its own handler)
+        signal.signal(signal.SIGINT, _on_interrupt)
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)
@@ -292,7 +315,11 @@ def main(argv: list[str] | None = None) -> None:
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
         _fail(f"unknown command {command!r}; valid commands: {', '.join(COMMANDS)}")
-    COMMANDS[command](rest)
+    try:
+        COMMANDS[command](rest)
+    except KeyboardInterrupt as e:  # a run says what it saved (run.Interrupted); start-up has nothing to say
+        print(f"policysearch: {e}" if str(e) else "policysearch: interrupted", file=sys.stderr)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

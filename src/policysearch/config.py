@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import re
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -38,6 +39,23 @@ def field_docs(cls: type) -> dict[str, str]:
         if m:
             docs[m.group(1)] = m.group(2).strip()
     return docs
+
+
+def _check_types(section: str, obj) -> None:
+    """Every int, float and bool field holds a value of its type, and every float is finite
+    (NaN and infinities are refused before any range check can misread them)."""
+    for f in dataclasses.fields(obj):
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        value = getattr(obj, f.name)
+        if kind == "float":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{section}{f.name}={value!r} is not a number; allowed: a finite float")
+            if not math.isfinite(value):
+                raise ConfigError(f"{section}{f.name}={value!r} is not a finite number; allowed: a finite float")
+        elif kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ConfigError(f"{section}{f.name}={value!r} is not an integer")
+        elif kind == "bool" and not isinstance(value, bool):
+            raise ConfigError(f"{section}{f.name}={value!r} is not true or false")
 
 
 def _check(section: str, obj, checks) -> None:
@@ -90,9 +108,11 @@ class TrajConfig:
     dual_iters: int = 50  # dual-search (eta) iterations at most (reference code: 50)
 
     def __post_init__(self):
+        _check_types(self.section, self)
         s = self.section
         _check(s, self, [
             ("kl_step", self.kl_step > 0, "> 0"),
+            ("max_step_mult", self.max_step_mult > 0, "> 0"),
             ("min_step_mult", 0 < self.min_step_mult <= self.max_step_mult, "in (0, max_step_mult]"),
             ("prior_strength", self.prior_strength > 0, "> 0"),
             ("max_clusters", self.max_clusters >= 2, ">= 2"),
@@ -103,6 +123,7 @@ class TrajConfig:
             ("dynamics_reg", self.dynamics_reg >= 0, ">= 0"),
             ("init_var", self.init_var > 0, "> 0"),
             ("init_gain", self.init_gain > 0, "> 0"),
+            ("init_vel_mult", self.init_vel_mult >= 0, ">= 0"),
             ("reject_shrink", 0 < self.reject_shrink < 1, "in (0, 1)"),
             ("dual_iters", self.dual_iters >= 1, ">= 1"),
         ])
@@ -145,6 +166,7 @@ class PolicyConfig:
     lr: float = 3e-3  # Adam learning rate (reference code: 1e-3)
 
     def __post_init__(self):
+        _check_types("policy.", self)
         _check("policy.", self, [
             ("width", self.width >= 1, ">= 1"),
             ("depth", self.depth >= 0, ">= 0"),
@@ -170,6 +192,7 @@ class MDGPSConfig:
     step_rule: Literal["classic", "policy"] = "classic"
 
     def __post_init__(self):
+        _check_types("mdgps.", self)
         _check("mdgps.", self, [
             ("samples", self.samples >= 2, ">= 2"),
             ("init_policy_std", self.init_policy_std > 0, "> 0"),
@@ -189,8 +212,12 @@ class SamplerConfig:
     threads: int = 1  # MuJoCo stepping threads for the lockstep backend (1: no pool)
 
     def __post_init__(self):
+        _check_types("sampler.", self)
         _check("sampler.", self, [("threads", self.threads >= 1, ">= 1")])
         _choice("sampler.", self, "backend", ("lockstep",))
+
+
+MAX_SEED = 2**63 - 1  # seeds are 64-bit signed integers (jax.random.PRNGKey)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,10 +240,13 @@ class TrainConfig:
     algo_config: Any = None
 
     def __post_init__(self):
+        _check_types("", self)
         from policysearch import algos
 
-        if self.iterations < 1:
-            raise ConfigError(f"iterations={self.iterations} is out of range; allowed: >= 1")
+        _check("", self, [
+            ("iterations", self.iterations >= 1, ">= 1"),
+            ("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]"),
+        ])
         entry = algos.entry(self.algo)
         if self.algo_config is None:
             object.__setattr__(self, "algo_config", entry.config_cls())
@@ -240,6 +270,8 @@ class RenderConfig:
     height: int = 240
 
     def __post_init__(self):
+        _check_types("", self)
+        _check("", self, [("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]")])
         if Path(self.out).suffix not in (".mp4", ".gif"):
             raise ConfigError(f"out={str(self.out)!r} has an unsupported format; allowed: .mp4, .gif")
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):

@@ -351,6 +351,66 @@ def _improve_one(config: TrajConfig, s: TrajState, model: LocalModel, reference,
 # ----------------------------------------------------------------------------- host side
 
 
+BASE_BYTES = 400 * 2**20
+"""The process with JAX, MuJoCo and the compiled programs loaded (reacher2d: 380 MB peak)."""
+
+
+def memory_bytes(config: TrajConfig, task, samples: int, extra_per_step: int = 0) -> int:
+    """An estimate of the peak memory of one iteration of the core with `samples` rollouts per
+    training condition, from the sizes alone (calibrated on reacher2d's peak RSS at T = 50..4000
+    and samples = 5..500, where it came out 0-30% above the measured peak):
+
+    - MuJoCo: one MjData per rollout (twice the model's buffer);
+    - the rollouts and the cost expansion at every sample and step (gradients, Hessians and
+      their intermediates, about 5 dZ^2 + 10 dZ numbers);
+    - the GMM's EM over one condition's buffer of B (T - 1) transitions (responsibilities
+      and per-cluster solves, about K (3 Dp + 8) numbers per transition; conditions are fitted
+      one after another);
+    - the state (controllers, last model, buffers: a few T dZ^2 per condition);
+    - `extra_per_step` bytes per rollout step (an algorithm's own data, e.g. a policy fit).
+    """
+    conds = task.train_conditions
+    M, N, T, dX, dU = len(conds), int(samples), task.T, task.dX, task.dU
+    dZ, Dp, K, B = dX + dU, 2 * dX + dU, config.max_clusters, config.buffer_size
+    try:
+        mjdata = 2 * task.model(conds[0]).nbuffer
+    except Exception:  # a task whose model cannot be queried here: sampling reports its own errors
+        mjdata = 0
+    rollout_steps = M * N * T
+    total = (
+        BASE_BYTES
+        + M * N * mjdata
+        + rollout_steps * 8 * (5 * dZ * dZ + 10 * dZ + 2 * (dX + dU)) + rollout_steps * extra_per_step
+        + (config.prior == "gmm") * B * T * 8 * K * (3 * Dp + 8)
+        + M * T * 8 * (4 * dZ * dZ + dX * dZ + B * (dX + dU))
+    )
+    return int(total)
+
+
+def check_inputs(task, state: TrajState, X, U, diverged, conditions) -> None:
+    """Raises ValueError naming the first dimension in which the controllers, the samples and
+    the task disagree (a state or trajectories of another task, or of other conditions)."""
+    M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
+    K = np.shape(state.ctrl.K)
+    if K != (M, T, dU, dX):
+        raise ValueError(f"the state's controllers have K of shape {K} (M, T, dU, dX), but task {task.id} needs "
+                         f"{(M, T, dU, dX)}: a state made for another task or other conditions?")
+    X, U, diverged = np.shape(X), np.shape(U), np.shape(diverged)
+    names = ("M (conditions)", "N (samples)", "T (steps)", "dX (state size)")
+    if len(X) != 4:
+        raise ValueError(f"trajectories' X has shape {X}; expected (M, N, T, dX) = ({M}, N, {T}, {dX})")
+    for axis, (got, want) in enumerate(zip(X, (M, X[1], T, dX))):
+        if got != want:
+            raise ValueError(f"trajectories' X has {names[axis]} = {got}, but task {task.id} has {want} "
+                             f"(X {X}; expected ({M}, N, {T}, {dX}))")
+    if U != (M, X[1], T, dU):
+        raise ValueError(f"trajectories' U has shape {U}; task {task.id} needs (M, N, T, dU) = {(M, X[1], T, dU)}")
+    if diverged != (M, X[1]):
+        raise ValueError(f"trajectories' diverged has shape {diverged}; expected (M, N) = {(M, X[1])}")
+    if X[1] < 2:
+        raise ValueError(f"trajectories hold {X[1]} sample per condition; fitting dynamics needs at least 2")
+
+
 PER_CONDITION = ("cost", "metric", "eta", "step_mult", "kl", "dual_iters")
 
 

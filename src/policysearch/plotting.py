@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -30,8 +32,20 @@ def plot_learning_curve(rows: list[dict], path: Path, title: str, curves: Sequen
     """One panel per distinct `curve.panel`, each curve's column against column `x`.
 
     Curves whose column is absent from the rows are skipped; a panel whose values are all
-    positive is drawn on a log scale.
+    positive is drawn on a log scale. The PNG is written atomically (`rundir.write_bytes`),
+    and matplotlib's warnings (an all-NaN curve, a degenerate axis) stay out of stderr.
     """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        png = _figure(rows, title, curves, x, x_label)
+    if png is not None:
+        from policysearch import rundir
+
+        rundir.write_bytes(path, png)
+
+
+def _figure(rows, title, curves, x, x_label) -> bytes | None:
+    """The learning curve as PNG bytes (None: nothing to plot)."""
     if not rows:
         return
     present = [c for c in curves if c.column in rows[0]]
@@ -58,5 +72,7 @@ def plot_learning_curve(rows: list[dict], path: Path, title: str, curves: Sequen
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    fig.savefig(path, dpi=120)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=120, format="png")
     plt.close(fig)
+    return buf.getvalue()

@@ -31,7 +31,17 @@ class RenderError(RunError):
     pass
 
 
+def check_gl() -> None:
+    """Raises InputError when the user's MUJOCO_GL is a value MuJoCo refuses."""
+    import policysearch
+
+    if policysearch.GL_INVALID is not None:
+        raise InputError(f"MUJOCO_GL={policysearch.GL_INVALID!r} is not valid; allowed: "
+                         f"{', '.join(policysearch.GL_VALUES)} (egl or osmesa render without a screen)")
+
+
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    check_gl()
     try:
         return mujoco.Renderer(model, height, width)
     except Exception as e:  # context creation failures come as various types
@@ -89,16 +99,30 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
 
     import imageio.v2 as imageio
 
+    from policysearch import rundir
+
     path = Path(path)
     if path.suffix not in FORMATS:
         raise InputError(f"unsupported video format {path.suffix or '(none)'!r}; valid: {', '.join(FORMATS)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".gif":
-        imageio.mimsave(path, list(video), duration=1000.0 / fps, loop=0)
-    else:
-        # H.264 wants even sizes.
-        H, W = video.shape[1] // 2 * 2, video.shape[2] // 2 * 2
-        with warnings.catch_warnings():  # ffmpeg runs as a subprocess: JAX's fork warning does not apply
-            warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-            imageio.mimsave(path, list(video[:, :H, :W]), fps=fps, macro_block_size=1)
+    rundir.check_regular(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise rundir.RunDirError(f"cannot create the video's directory {rundir.describe(e)}") from None
+    # Written next to the target and renamed over it: a failed or killed render leaves no half video.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        if path.suffix == ".gif":
+            imageio.mimsave(tmp, list(video), duration=1000.0 / fps, loop=0)
+        else:
+            # H.264 wants even sizes.
+            H, W = video.shape[1] // 2 * 2, video.shape[2] // 2 * 2
+            with warnings.catch_warnings():  # ffmpeg runs as a subprocess: JAX's fork warning does not apply
+                warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+                imageio.mimsave(tmp, list(video[:, :H, :W]), fps=fps, macro_block_size=1)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise rundir.RunDirError(f"cannot write the video {path}: {e.strerror or e}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
     return path

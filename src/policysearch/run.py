@@ -14,9 +14,13 @@ A run directory holds
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import io
 import json
+import math
+import signal
 import time
 from pathlib import Path
 
@@ -26,7 +30,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from policysearch import algos, checkpoint, tasks
+from policysearch import algos, checkpoint, rundir, tasks
 from policysearch.config import RenderConfig, TrainConfig
 from policysearch.errors import InputError, RunError
 from policysearch.plotting import plot_learning_curve
@@ -118,20 +122,21 @@ def _differences(saved: dict, new: dict, prefix: str = "") -> list[str]:
 
 
 def read_metrics(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    """The rows of a metrics.csv (as strings); RunDirError naming it when it cannot be read."""
+    text = rundir.read_text(path, "the metrics file")
+    try:
+        return list(csv.DictReader(io.StringIO(text, newline="")))
+    except csv.Error as e:
+        raise rundir.RunDirError(f"{path} is not a readable CSV file ({e}); the run directory is damaged") from None
 
 
 def _write_metrics(path: Path, columns: list[str], rows: list[dict]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-
-
-def _append_metrics(path: Path, columns: list[str], row: dict) -> None:
-    with open(path, "a", newline="") as fh:
-        csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore").writerow(row)
+    """Rewrites metrics.csv with every row, atomically (a killed run keeps the old file)."""
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    rundir.write_text(path, buf.getvalue())
 
 
 def capabilities(task) -> frozenset[str]:
@@ -152,15 +157,74 @@ def _check_task(algo: algos.Algorithm, task) -> None:
                          f"{task.id} has none; valid tasks for it: {valid}")
 
 
+RUN_FILES = ("config.json", "metrics.csv", "checkpoint.npz", "checkpoint.json", "learning_curve.png")
+"""The files a run writes in its directory (each atomically; none may be a symbolic link)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run; the message says what is saved."""
+
+
+_ACTIVE: dict = {"out": None, "saved": 0}
+"""The run in progress in this process (its directory and the iterations in its checkpoint),
+for `interrupt_message`."""
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Holds SIGINT back inside the block (in the main thread; a no-op elsewhere)."""
+    try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    except (ValueError, AttributeError, OSError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def interrupt_message() -> str:
+    """What an interruption now leaves: which iterations are saved where."""
+    out, saved = _ACTIVE["out"], _ACTIVE["saved"]
+    if out is None:
+        return "interrupted"
+    if saved == 0:
+        return f"interrupted before iteration 1 completed; nothing was saved in {out}"
+    return f"interrupted; iterations 1-{saved} are saved in {out}; rerun the same command to resume"
+
+
 def train(cfg: TrainConfig, console: Console | None = None) -> Path:
-    """Runs (or resumes) training; returns the run directory."""
+    """Runs (or resumes) training; returns the run directory.
+
+    The run holds a lock on its directory (a second run on it is refused), writes every
+    file atomically, and refuses a directory that holds another run's results without a
+    checkpoint to resume from (start over with resume=False).
+
+    Raises:
+      InputError: a bad task, configuration or run directory (one line, nothing written).
+      RunError: the algorithm cannot go on (the last completed iteration is saved).
+      Interrupted: Ctrl-C (a KeyboardInterrupt saying what is saved).
+    """
     console = console or Console()
     algo = algos.get(cfg.algo)
     task = tasks.make(cfg.task, cfg.task_options)
     _check_task(algo, task)
+    _check_memory(algo, cfg, task)
+    out = rundir.make(cfg.out)
+    for name in RUN_FILES:
+        rundir.check_regular(out / name)
+    with rundir.lock(out):
+        rundir.remove_temporaries(out, RUN_FILES)  # left by a run killed mid-write
+        _ACTIVE.update(out=out, saved=0)
+        try:
+            return _train_locked(cfg, algo, task, out, console)
+        finally:
+            _ACTIVE.update(out=None, saved=0)
+
+
+def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, console: Console) -> Path:
     algo_cfg = cfg.algo_config
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     resolved = resolved_config(cfg, task)
     ckpt = out / "checkpoint"
     metrics_path = out / "metrics.csv"
@@ -169,73 +233,238 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
         columns.append("events")
     columns += [c for c in RUNNER_TIMINGS if c != "time/eval_s" or algo.evaluate is not None]
 
-    state = algo.init(algo_cfg, task, jax.random.PRNGKey(cfg.seed))
+    state = algo.init(algo_cfg, task, _key(cfg.seed))
+    _check_finite(state, "the initial state")
     wall = 0.0
     if cfg.resume and checkpoint.exists(ckpt):
-        saved = json.loads((out / "config.json").read_text())
+        saved = _read_config(out / "config.json", "resume from")
         diff = _differences(saved, resolved)
         if diff:
             raise ConfigMismatchError(
                 f"{out} holds a run with a different configuration ({'; '.join(diff)}); pass a new --out or "
-                "--no-resume"
+                "--no-resume to start over in it"
             )
         state, meta = checkpoint.load(ckpt, state)
+        rows = _resumable_rows(out, state, meta)
         wall = float(meta["wall_s"])
-        done = int(state.iteration)
-        rows = [r for r in read_metrics(metrics_path) if int(r["iteration"]) <= done] if metrics_path.exists() else []
-        _write_metrics(metrics_path, columns, rows)
-        console.print(f"[bold]resuming[/] {out} at iteration {done}")
+        console.print(f"[bold]resuming[/] {out} at iteration {int(state.iteration)}")
     else:
-        _write_metrics(metrics_path, columns, [])
-    (out / "config.json").write_text(json.dumps(resolved, indent=2))
+        if cfg.resume:
+            _refuse_results_without_checkpoint(out)
+        for name in ("checkpoint.npz", "checkpoint.json", "learning_curve.png"):  # starting over
+            rundir.remove(out / name)
+        rows = []
+    # metrics.csv first: a run killed between the two writes has no rows and no checkpoint,
+    # which the next run may start over in (see _refuse_results_without_checkpoint).
+    _write_metrics(metrics_path, columns, rows)
+    rundir.write_text(out / "config.json", json.dumps(resolved, indent=2))
     console.print(_config_table(resolved))
 
     sampler = make_sampler(cfg.sampler)
     headline = algo.headline(algo_cfg, task)
     start = int(state.iteration)
+    if start >= cfg.iterations:
+        console.print(f"{out} has completed {start} iterations (--iterations {cfg.iterations}): nothing to run")
     progress = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
         TextColumn("{task.fields[status]}"), TimeElapsedColumn(), console=console,
     )
-    with progress:
-        bar = progress.add_task(f"{task.id} {cfg.algo}", total=cfg.iterations, completed=start, status="")
-        for it in range(start, cfg.iterations):
-            t0 = time.perf_counter()
-            key, collect_key = jax.random.split(state.key)
-            state = state._replace(key=key)
-            batch = algo.collect(algo_cfg, task, state, sampler, collect_key)
-            t_sample = time.perf_counter() - t0
-            try:
-                state, metrics = algo.step(algo_cfg, task, state, batch)
-            except algos.AlgorithmError as e:
-                raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
-            if algo.evaluate is not None:
-                t_eval = time.perf_counter()
-                metrics = {**metrics, **algo.evaluate(algo_cfg, task, state, sampler)}
-                metrics["time/eval_s"] = round(time.perf_counter() - t_eval, 4)
-            wall += time.perf_counter() - t0
-            row = {
-                "iteration": int(state.iteration),
-                "samples": int(state.samples),
-                "env_steps": int(state.env_steps),
-                "wall_s": round(wall, 4),
-                "time/sample_s": round(t_sample, 4),
-                **metrics,
-            }
-            _append_metrics(metrics_path, columns, row)
-            checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
-            status = "  ".join(f"{label} {_number(row.get(col))}" for label, col in headline)
-            if row.get("events"):
-                status += f"  [yellow]{row['events']}[/]"
-            progress.update(bar, advance=1, status=status)
+    _ACTIVE["saved"] = start  # iterations in the checkpoint
+    try:
+        with progress:
+            bar = progress.add_task(f"{task.id} {cfg.algo}", total=cfg.iterations, completed=start, status="")
+            for it in range(start, cfg.iterations):
+                t0 = time.perf_counter()
+                key, collect_key = jax.random.split(state.key)
+                state = state._replace(key=key)
+                batch = algo.collect(algo_cfg, task, state, sampler, collect_key)
+                t_sample = time.perf_counter() - t0
+                try:
+                    state, metrics = algo.step(algo_cfg, task, state, batch)
+                except algos.AlgorithmError as e:
+                    raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
+                if algo.evaluate is not None:
+                    t_eval = time.perf_counter()
+                    metrics = {**metrics, **algo.evaluate(algo_cfg, task, state, sampler)}
+                    metrics["time/eval_s"] = round(time.perf_counter() - t_eval, 4)
+                wall += time.perf_counter() - t0
+                row = {
+                    "iteration": int(state.iteration),
+                    "samples": int(state.samples),
+                    "env_steps": int(state.env_steps),
+                    "wall_s": round(wall, 4),
+                    "time/sample_s": round(t_sample, 4),
+                    **metrics,
+                }
+                rows.append(row)
+                # The row first, then the checkpoint: a kill between them leaves a row past the
+                # checkpoint, which the resumed run drops and recomputes identically.
+                _write_metrics(metrics_path, columns, rows)
+                with _interrupts_deferred():  # the checkpoint and the count that reports it change together
+                    checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
+                    _ACTIVE["saved"] = int(state.iteration)
+                status = "  ".join(f"{label} {_number(row.get(col))}" for label, col in headline)
+                if row.get("events"):
+                    status += f"  [yellow]{row['events']}[/]"
+                progress.update(bar, advance=1, status=status)
+    except KeyboardInterrupt:
+        raise Interrupted(interrupt_message()) from None
 
-    rows = read_metrics(metrics_path)
     plot_learning_curve(rows, out / "learning_curve.png", title=f"{task.id} / {cfg.algo}",
                         curves=algo.curves(algo_cfg, task))
     num_conditions = sum(1 for c in columns if c.startswith("cond") and c.endswith("/metric"))
     console.print(_summary_table(rows, headline, num_conditions, task.metric_name, width=console.width))
     console.print(f"wrote {metrics_path}, {out / 'learning_curve.png'}, {out / 'config.json'}")
     return out
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux: MemAvailable), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gb(n: float) -> str:
+    return f"{n / 2**30:.3g} GB"
+
+
+def _check_memory(algo: algos.Algorithm, cfg: TrainConfig, task) -> None:
+    """Refuses a run whose iteration cannot fit in the memory available, before allocating."""
+    if algo.memory_bytes is None:
+        return
+    need, have = algo.memory_bytes(cfg.algo_config, task), available_memory()
+    if have is not None and need > 0.9 * have:
+        raise InputError(
+            f"an iteration of {cfg.algo} on {task.id} (T={task.T}, dX={task.dX}, dU={task.dU}, "
+            f"{len(task.train_conditions)} conditions, {_sizes(cfg.algo_config)}) needs about {_gb(need)} of memory, "
+            f"but {_gb(have)} is available; lower the samples or the task's T"
+        )
+
+
+def _sizes(config) -> str:
+    """The sizes in an algorithm config that memory grows with, as 'samples=5, ...'."""
+    names = ("samples", "eval_rollouts", "buffer_size", "max_clusters")
+    found = {n: getattr(config, n) for n in names if hasattr(config, n)}
+    traj = getattr(config, "traj", None)
+    found.update({n: getattr(traj, n) for n in names if traj is not None and hasattr(traj, n)})
+    return ", ".join(f"{k}={v}" for k, v in found.items())
+
+
+SEED_RANGE = (0, 2**63 - 1)
+
+
+def _key(seed: int) -> jax.Array:
+    """The run's PRNG key from its seed (an integer in SEED_RANGE)."""
+    lo, hi = SEED_RANGE
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not lo <= seed <= hi:
+        raise InputError(f"seed={seed!r} is out of range; allowed: an integer in [0, 2**63 - 1]")
+    return jax.random.PRNGKey(int(seed))
+
+
+def _check_finite(state, what: str) -> None:
+    """Refuses a state with a NaN or infinite value (naming the first such leaf)."""
+    names = checkpoint.leaf_names(state)
+    for name, leaf in zip(names, jax.tree.leaves(state)):
+        a = np.asarray(leaf)
+        if np.issubdtype(a.dtype, np.inexact) and not np.all(np.isfinite(a)):
+            raise InputError(f"{what} has non-finite values in {name} (check the settings of the initial "
+                             "controller or policy, e.g. init_var, init_gain, init_vel_mult)")
+
+
+def _read_config(path: Path, purpose: str) -> dict:
+    """A run's config.json as a dict; RunDirError naming the file and what to do otherwise."""
+    hint = "pass --no-resume to start over in the directory, or a new --out"
+    if not path.is_file():
+        raise rundir.RunDirError(f"cannot {purpose} {path.parent}: it has a checkpoint but no {path.name}; {hint}")
+    try:
+        saved = json.loads(rundir.read_text(path, "the run's configuration"))
+    except ValueError as e:
+        raise rundir.RunDirError(f"{path} is not valid JSON ({e}); {hint}") from None
+    if not isinstance(saved, dict):
+        raise rundir.RunDirError(f"{path} holds a JSON {type(saved).__name__}, not a run configuration; {hint}")
+    return saved
+
+
+def _resumable_rows(out: Path, state, meta: dict) -> list[dict]:
+    """The metrics rows up to the checkpoint's iteration, after checking that the checkpoint's
+    counters agree with its metadata and with metrics.csv.
+
+    Raises:
+      RunDirError: a counter out of range, metadata without a finite wall_s, or a metrics.csv
+        without the checkpoint's rows (the directory is damaged).
+    """
+    npz = out / "checkpoint.npz"
+    hint = "the run directory is damaged; pass --no-resume to start over in it, or a new --out"
+    done = int(state.iteration)
+    counters = {k: int(getattr(state, k)) for k in ("iteration", "samples", "env_steps") if hasattr(state, k)}
+    negative = {k: v for k, v in counters.items() if v < 0}
+    if negative:
+        raise rundir.RunDirError(f"{npz} has negative counters {negative}; {hint}")
+    wall = meta.get("wall_s")
+    if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not math.isfinite(wall) or wall < 0:
+        raise rundir.RunDirError(f"{npz} has no valid wall_s in its metadata (got {wall!r}); {hint}")
+    if meta.get("iteration", done) != done:
+        raise rundir.RunDirError(f"{npz} holds iteration {done} but its metadata says {meta.get('iteration')!r}; {hint}")
+    path = out / "metrics.csv"
+    if not path.is_file():
+        if done == 0:
+            return []
+        raise rundir.RunDirError(f"{npz} is at iteration {done} but {path} is missing; {hint}")
+    rows = read_metrics(path)
+    try:
+        iterations = [int(r["iteration"]) for r in rows]
+    except (KeyError, TypeError, ValueError):
+        raise rundir.RunDirError(f"{path} has a row without an integer iteration; {hint}") from None
+    kept = [r for r, i in zip(rows, iterations) if i <= done]
+    if [int(r["iteration"]) for r in kept] != list(range(1, done + 1)):
+        raise rundir.RunDirError(f"{npz} is at iteration {done} but {path} has the rows of iterations "
+                                 f"{_ranges(iterations)}; {hint}")
+    if kept:
+        for k in ("samples", "env_steps"):
+            if k in counters and str(kept[-1].get(k)) != str(counters[k]):
+                raise rundir.RunDirError(f"{npz} has {k}={counters[k]} at iteration {done}, but {path} says "
+                                         f"{kept[-1].get(k)}; {hint}")
+    return kept
+
+
+def _ranges(values: list[int]) -> str:
+    """1-3, 5 for [1, 2, 3, 5] ('none' when empty)."""
+    if not values:
+        return "none"
+    out, lo = [], values[0]
+    for a, b in zip(values, values[1:] + [None]):
+        if b != a + 1:
+            out.append(f"{lo}" if lo == a else f"{lo}-{a}")
+            lo = b
+    return ", ".join(out)
+
+
+def _refuse_results_without_checkpoint(out: Path) -> None:
+    """A directory whose metrics.csv has rows (or cannot be read) but no checkpoint holds
+    results that a fresh run would overwrite: refuse, saying how to start over."""
+    path = out / "metrics.csv"
+    if not path.exists():
+        return
+    try:
+        has_rows = bool(read_metrics(path))
+    except rundir.RunDirError:
+        has_rows = True
+    if has_rows:
+        raise rundir.RunDirError(
+            f"{out} holds results of a run ({path.name} has rows) but no checkpoint to resume from; pass "
+            "--no-resume to start over in it (replacing them), or a new --out"
+        )
 
 
 def _config_table(resolved: dict) -> Table:
@@ -278,7 +507,8 @@ def _summary_table(rows: list[dict], headline: list[tuple[str, str]], num_condit
         table.add_column(label, justify="right", no_wrap=True)
     table.add_column("events", justify="right", no_wrap=True)
     for r in rows:
-        table.add_row(r["iteration"], r["samples"], *(_number(r.get(col)) for _, col in cols[2:]), r.get("events", ""))
+        table.add_row(str(r["iteration"]), str(r["samples"]), *(_number(r.get(col)) for _, col in cols[2:]),
+                      str(r.get("events", "")))
     return table
 
 
@@ -295,29 +525,40 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
     """Samples one recorded rollout per training condition and writes the video."""
     from policysearch import render as rendering
 
+    rendering.check_gl()
     console = console or Console()
     if cfg.run is not None:
         run_dir = Path(cfg.run)
-        if not (run_dir / "config.json").is_file() or not checkpoint.exists(run_dir / "checkpoint"):
+        if not run_dir.is_dir() or not checkpoint.exists(run_dir / "checkpoint"):
             raise InputError(f"run={str(run_dir)!r} is not a run directory (needs config.json and checkpoint.npz)")
-        train_cfg = config_from_dict(json.loads((run_dir / "config.json").read_text()))
+        saved = _read_config(run_dir / "config.json", "render")
+        try:
+            train_cfg = config_from_dict(saved)
+        except (TypeError, ValueError) as e:  # a config.json edited by hand: unknown values, wrong types
+            raise rundir.RunDirError(f"{run_dir / 'config.json'} is not a valid run configuration: "
+                                     f"{' '.join(str(e).split())}") from None
         if cfg.task is not None and tasks.resolve(cfg.task) != tasks.resolve(train_cfg.task):
             raise InputError(f"task={cfg.task!r} differs from the run's task {train_cfg.task!r}")
+        if tasks.imports_code(train_cfg.task) and cfg.task is None:
+            # A run directory may come from someone else: its config.json must not make us import code.
+            raise InputError(f"the run's task {train_cfg.task!r} imports code (a module or file); name it on the "
+                             f"command line to render it: --task {train_cfg.task}")
         if cfg.task_options:
             raise InputError("task_options come from the run's config.json when --run is given; drop --task-options")
     else:
         train_cfg = TrainConfig(task=cfg.task or "reacher2d", task_options=cfg.task_options)
     task = tasks.make(train_cfg.task, train_cfg.task_options)
     algo = algos.get(train_cfg.algo)
+    _check_task(algo, task)
     algo_cfg = train_cfg.algo_config
-    state = algo.init(algo_cfg, task, jax.random.PRNGKey(train_cfg.seed))
+    state = algo.init(algo_cfg, task, _key(train_cfg.seed))
     label = "initial policy"
     if cfg.run is not None:
         state, meta = checkpoint.load(Path(cfg.run) / "checkpoint", state)
         label = f"iteration {meta['iteration']}"
     shown = algo.eval_policy(algo_cfg, state, task)
     conds = task.train_conditions
-    traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, jax.random.PRNGKey(cfg.seed), record=True)
+    traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)
     video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
     path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
     metric = np.mean([task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds)])

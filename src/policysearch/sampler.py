@@ -136,6 +136,21 @@ class Sampler(Protocol):
         """
 
 
+def _check_counts(task, conditions, n, start_t) -> None:
+    """The sampler's arguments that are counts, checked before any work (ValueError naming them)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n (rollouts per condition) must be a positive integer, got {n!r}")
+    if isinstance(start_t, bool) or not isinstance(start_t, (int, np.integer)):
+        raise ValueError(f"start_t must be an integer time step, got {start_t!r}")
+    try:
+        M = len(conditions)
+    except TypeError:
+        raise ValueError(f"conditions must be a sequence of {task.id}'s conditions, got {type(conditions).__name__}") \
+            from None
+    if M == 0:
+        raise ValueError(f"conditions is empty; pass one or more of {task.id}'s conditions")
+
+
 class LinearGaussianPolicy:
     """One linear-Gaussian controller per condition, as a sampler policy."""
 
@@ -144,6 +159,14 @@ class LinearGaussianPolicy:
         self.K = np.asarray(ctrl.K)
         self.k = np.asarray(ctrl.k)
         self.L = np.asarray(ctrl.chol_S)
+
+    def check(self, M: int, T: int, dX: int, dU: int) -> None:
+        """Raises ValueError unless the controllers fit M conditions of a task with T steps,
+        dX states and dU actions."""
+        want = (M, T, dU, dX)
+        if self.K.ndim != 4 or self.K.shape[0] != M or self.K.shape[1] < T or self.K.shape[2:] != (dU, dX):
+            raise ValueError(f"the controllers have gains K of shape {self.K.shape} (M, T, dU, dX), but the sample "
+                             f"needs {want}: {M} conditions, T={T}, dU={dU}, dX={dX}")
 
     def __call__(self, t, x, noise):
         return (
@@ -182,7 +205,10 @@ class LockstepSampler:
 
     def sample(self, task, policy, conditions, n, key, record=False, *, start=None, start_t=0, horizon=None,
                noise=None) -> Trajectories:
+        _check_counts(task, conditions, n, start_t)
         M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
+        if hasattr(policy, "check"):
+            policy.check(M, T, dX, dU)
         spec = RECORD_SPEC
         if not 0 <= start_t < T:
             raise ValueError(f"start_t must be in [0, {T}) for {task.id}, got {start_t}")
@@ -277,6 +303,9 @@ class LockstepSampler:
             if record:
                 read_physics(k)
             u = policy(start_t + k, X[:, :, k], noise[:, :, k])
+            if k == 0 and np.shape(u) != (M, n, dU):
+                raise ValueError(f"the policy returned actions of shape {np.shape(u)}; {task.id} with {M} conditions "
+                                 f"x {n} rollouts needs (M, n, dU) = {(M, n, dU)}")
             U[:, :, k] = np.where(alive[..., None], u, 0.0)
             if k == H - 1 and not gym:
                 break  # the project's tasks: the last action is for the cost, not applied

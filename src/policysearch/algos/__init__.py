@@ -25,7 +25,10 @@ An algorithm is a module that defines
   with the last completed iteration saved, and exits with code 3);
 - optionally `evaluate(config, task, state, sampler) -> metrics` (rollouts that are not
   training samples, e.g. a network alone on the test conditions) and `eval_policy(config,
-  state, task)` (what `policysearch render` shows; default: `policy`).
+  state, task)` (what `policysearch render` shows; default: `policy`);
+- optionally `memory_bytes(config, task) -> int`: an estimate of an iteration's peak memory
+  from the sizes alone, which the runner compares with the memory available before it
+  allocates anything (a run that cannot fit is refused with the estimate in the message).
 
 Registering an algorithm is one line in `REGISTRY`. The registry imports nothing heavy:
 an algorithm's module loads when the algorithm is first used.
@@ -120,6 +123,7 @@ class Algorithm:
         self.collect: Callable[..., Any] = getattr(module, "collect", self._collect_rollouts)
         self.evaluate: Callable[..., dict] | None = getattr(module, "evaluate", None)
         self.eval_policy: Callable[..., Any] = getattr(module, "eval_policy", module.policy)
+        self.memory_bytes: Callable[..., int] | None = getattr(module, "memory_bytes", None)
 
     def _collect_rollouts(self, config, task, state, sampler, key):
         """The default: config.samples rollouts of the algorithm's policy per training condition."""

@@ -51,9 +51,11 @@ def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
     """One iteration from rollouts of `policy(...)`. Returns (state, metrics).
 
-    Raises Error when a condition has no positive-definite update and config.no_pd is "stop".
+    Raises Error when a condition has no positive-definite update and config.no_pd is "stop",
+    and ValueError when the state, the trajectories and the task do not match.
     """
     conds = task.train_conditions
+    local_lqr.check_inputs(task, state.traj, traj.X, traj.U, traj.diverged, conds)
     M, N = traj.diverged.shape
     key, sub = jax.random.split(state.key)
     t0 = time.perf_counter()
@@ -64,6 +66,11 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     metrics["time/update_s"] = time.perf_counter() - t0
     state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + M * N * task.T, ts)
     return state, metrics
+
+
+def memory_bytes(config: Config, task) -> int:
+    """An iteration's peak memory, estimated from the sizes (`local_lqr.memory_bytes`)."""
+    return local_lqr.memory_bytes(config, task, config.samples)
 
 
 def columns(config: Config, task) -> list[str]:

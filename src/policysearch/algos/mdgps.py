@@ -109,8 +109,11 @@ def _linearize_all(config: pol.PolicyConfig, params, observe, X):
 
 
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
-    """One MDGPS iteration from rollouts of the controllers. Returns (state, metrics)."""
+    """One MDGPS iteration from rollouts of the controllers. Returns (state, metrics).
+
+    Raises ValueError when the state, the trajectories and the task do not match."""
     conds = task.train_conditions
+    local_lqr.check_inputs(task, state.traj, traj.X, traj.U, traj.diverged, conds)
     M, N = traj.diverged.shape
     key, k_init, k_fit, k_traj = jax.random.split(state.key, 4)
     t0 = time.perf_counter()
@@ -177,6 +180,14 @@ def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
         for name, v in extras.items():
             out[f"policy/{split}_{name}"] = float(np.mean(v))
     return out
+
+
+def memory_bytes(config: Config, task) -> int:
+    """An iteration's peak memory, estimated from the sizes: the core's (`local_lqr.memory_bytes`)
+    plus the policy fit's targets per sample step (observation, action, precision) and the
+    network's evaluation rollouts."""
+    per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
+    return local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
 
 
 def columns(config: Config, task) -> list[str]:

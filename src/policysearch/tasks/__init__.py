@@ -39,7 +39,8 @@ from typing import Any, Iterable, Mapping
 
 from policysearch.config import field_docs
 from policysearch.errors import InputError
-from policysearch.tasks.base import Condition, ModelError, Physics, Task, l1_l2, load_model, load_spec
+from policysearch.tasks.base import (Condition, ModelError, Physics, Task, TaskOptionError, check_ranges, l1_l2,
+                                     load_model, load_spec)
 
 _BUILTIN: dict[str, str] = {
     "reacher2d-v0": "policysearch.tasks.reacher2d:Reacher2D",
@@ -67,10 +68,6 @@ _REQUIRED = ("T", "frame_skip", "state_labels", "obs_idx", "pos_idx", "vel_idx",
 
 class UnknownTaskError(InputError):
     """A task name that names no task, or a task class that cannot be imported or used (a ValueError)."""
-
-
-class TaskOptionError(InputError):
-    """A task option that is malformed, unknown, of the wrong type or out of range (a ValueError)."""
 
 
 # ----------------------------------------------------------------------------- names
@@ -176,6 +173,15 @@ def resolve(name: str) -> str:
             f"{GYM_PREFIX}<Gymnasium MuJoCo id>"
         )
     return versions[-1]
+
+
+def imports_code(name: str) -> bool:
+    """Whether making the task imports code that its name points to: "module:Class",
+    "file.py:Class", or Gymnasium's "gym:module:Env" form (not the registered tasks, the
+    installed packages' entry points, or a plain Gymnasium id)."""
+    if name.startswith(GYM_PREFIX):
+        return ":" in name[len(GYM_PREFIX):]
+    return ":" in name and name not in _targets()
 
 
 # ----------------------------------------------------------------------------- module:Class, file.py:Class
@@ -474,9 +480,30 @@ def _check_counts(task_id: str, config) -> None:
             raise TaskOptionError(f"task option {field}={value} of {task_id} is out of range; allowed: >= {low}")
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
-        values = value if isinstance(value, tuple) else (value,)
-        if any(isinstance(v, float) and math.isnan(v) for v in values):
-            raise TaskOptionError(f"task option {f.name}={_format(value)} of {task_id} is NaN")
+        # Ranges may be open (healthy_z = (0.7, inf)); a number on its own must be finite.
+        bad = (any(isinstance(v, float) and math.isnan(v) for v in value) if isinstance(value, tuple)
+               else isinstance(value, float) and not math.isfinite(value))
+        if bad:
+            raise TaskOptionError(f"task option {f.name}={_format(value)} of {task_id} is not finite; "
+                                  "allowed: finite numbers (NaN nowhere)")
+
+
+def _of_type(value, tp) -> bool:
+    """Whether a value given as itself (not as text) has a task option's type."""
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (tuple, list)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_of_type(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_of_type(v, a) for v, a in zip(value, args))
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp in (bool, str):
+        return isinstance(value, tp)
+    return True  # a type the command line cannot set: the task's own checks apply
 
 
 def configure(name: str, overrides: Mapping[str, Any] | Iterable[str]) -> Any:
@@ -512,15 +539,22 @@ def configure(name: str, overrides: Mapping[str, Any] | Iterable[str]) -> Any:
     for key, value in overrides.items():
         if key not in valid:
             raise TaskOptionError(f"task {task_id} has no option {key!r}; valid options: {', '.join(valid)}")
-        if isinstance(value, str):
+        if isinstance(value, str) and hints[key] is not str:
             try:
                 value = _parse(value, hints[key])
             except ValueError as e:
                 raise TaskOptionError(
                     f"task option {key}={value!r} of {task_id} is not a valid {_type_name(hints[key])}: {e}"
                 ) from None
+        elif not _of_type(value, hints[key]):
+            raise TaskOptionError(f"task option {key}={value!r} of {task_id} is not a {_type_name(hints[key])}")
+        if isinstance(value, list):
+            value = tuple(value)
         changes[key] = value
-    config = dataclasses.replace(config, **changes)
+    try:
+        config = dataclasses.replace(config, **changes)
+    except TaskOptionError as e:  # the config's own range checks (tasks.check_ranges)
+        raise TaskOptionError(f"{e} (task {task_id})") from None
     _check_counts(task_id, config)
     return config
 
@@ -592,5 +626,6 @@ def _changed(config) -> dict:
 
 
 __all__ = ["ENTRY_POINT_GROUP", "Condition", "ModelError", "Physics", "Task", "TaskOptionError", "UnknownTaskError",
-           "config_class", "configure", "default_config", "l1_l2", "load_model", "load_spec", "make", "names",
+           "check_ranges", "config_class", "configure", "default_config", "imports_code", "l1_l2", "load_model",
+           "load_spec", "make", "names",
            "options", "register", "resolve"]

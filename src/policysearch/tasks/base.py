@@ -24,6 +24,7 @@ import abc
 import dataclasses
 import functools
 import inspect
+import math
 from functools import cached_property
 import os
 from importlib import resources
@@ -64,6 +65,27 @@ class Physics(NamedTuple):
             np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas]),
             np.stack([d.act for d in datas]), np.stack([d.sensordata for d in datas]),
         )
+
+
+class TaskOptionError(InputError):
+    """A task option that is malformed, unknown, of the wrong type or out of range (a ValueError)."""
+
+
+def check_ranges(config, nonnegative: Sequence[str] = (), positive: Sequence[str] = ()) -> None:
+    """Range checks for a task config's `__post_init__`: the named fields must be >= 0 (cost
+    weights: a negative one makes the cost unbounded below) or > 0 (e.g. a smoothing constant
+    under a square root). Non-finite values are refused before any task is built.
+
+    Raises:
+      TaskOptionError: naming the option, its value and what is allowed.
+    """
+    for names, ok, allowed in ((nonnegative, lambda v: v >= 0, ">= 0"), (positive, lambda v: v > 0, "> 0")):
+        for name in names:
+            value = getattr(config, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise TaskOptionError(f"task option {name}={value!r} is not finite; allowed: finite numbers {allowed}")
+            if not ok(value):
+                raise TaskOptionError(f"task option {name}={value!r} is out of range; allowed: {allowed}")
 
 
 class ModelError(InputError):

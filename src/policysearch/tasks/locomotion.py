@@ -49,7 +49,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, ModelError, Task, load_model
+from policysearch.tasks.base import Condition, ModelError, Task, check_ranges, load_model
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
@@ -73,6 +73,9 @@ class SwimmerConfig:
     train: int = 2  # training conditions (the first is the unperturbed pose)
     test: int = 2  # test conditions
 
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("w_action", "init_noise"))
+
 
 @dataclasses.dataclass(frozen=True)
 class HopperConfig:
@@ -91,6 +94,9 @@ class HopperConfig:
     init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
     train: int = 2  # training conditions (the first is the unperturbed pose)
     test: int = 2  # test conditions
+
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("w_height", "w_upright", "w_action", "init_noise"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +126,9 @@ class WalkerConfig:
     init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
     train: int = 2  # training conditions (the first is the unperturbed pose)
     test: int = 2  # test conditions
+
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "init_noise"))
 
 
 # ----------------------------------------------------------------------------- shared parts

@@ -62,7 +62,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, l1_l2, load_model
+from policysearch.tasks.base import Condition, Task, check_ranges, l1_l2, load_model
 
 jax = lazy("jax")  # imported on first use (listing tasks does not load JAX)
 jnp = lazy("jax.numpy")
@@ -93,6 +93,15 @@ class OctopusConfig:
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
+
+    def __post_init__(self):
+        check_ranges(
+            self,
+            nonnegative=("wu", "wp", "wp_final", "l1", "l2", "muscle_stiffness", "muscle_damping", "hinge_stiffness",
+                         "hinge_damping", "fluid_density", "fluid_viscosity"),
+            positive=("alpha", "length", "radius_base", "radius_tip", "max_force", "activation_tau", "compartments",
+                      "links_per_compartment"),
+        )
 
 
 # Targets (x, y) in metres; the arm's base is at the origin and it starts straight along +x.

@@ -51,7 +51,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, ModelError, Task, l1_l2, load_spec
+from policysearch.tasks.base import Condition, ModelError, Task, check_ranges, l1_l2, load_spec
 
 jax = lazy("jax")  # imported on first use (listing tasks does not load JAX)
 jnp = lazy("jax.numpy")
@@ -184,6 +184,9 @@ class PegConfig:
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
+
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("wu", "wp", "wp_final", "wp_top_height", "ramp", "l1", "l2"), positive=("alpha",))
 
 
 SLOT_CENTER_2D = np.array([0.55, 0.0, -0.75])  # centre of the slot region (slot bottom), peg2d.xml

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, load_model
+from policysearch.tasks.base import Condition, Task, check_ranges, load_model
 
 jax = lazy("jax")  # imported on first use (listing tasks does not load JAX)
 jnp = lazy("jax.numpy")
@@ -31,6 +31,9 @@ class PointMassConfig:
     wp_final: float = 10.0  # multiplier of the position penalty at the last step
     wv: float = 0.1  # velocity penalty per (m/s)^2
     wu: float = 1e-3  # force penalty per N^2
+
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("wp", "wp_final", "wv", "wu"))
 
 
 TRAIN_STARTS = ((0.5, 0.3), (-0.4, 0.5), (-0.3, -0.5), (0.4, -0.4))

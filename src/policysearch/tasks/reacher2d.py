@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, l1_l2, load_model
+from policysearch.tasks.base import Condition, Task, check_ranges, l1_l2, load_model
 
 jax = lazy("jax")  # imported on first use (listing tasks does not load JAX)
 jnp = lazy("jax.numpy")
@@ -33,6 +33,9 @@ class Reacher2DConfig:
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
+
+    def __post_init__(self):
+        check_ranges(self, nonnegative=("wu", "wp", "wp_final", "l1", "l2"), positive=("alpha",))
 
 
 Q0 = (-0.6, 1.4)  # initial joint angles: elbow bent, fingertip at about (0.38, 0.1)

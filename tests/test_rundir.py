@@ -1,0 +1,453 @@
+"""The run directory: atomic files, the lock, refusals that leave it unchanged, damaged files,
+kills during every file write, and one-line errors for the mistakes users make."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from policysearch import checkpoint, rundir
+from policysearch.algos import lqr_flm
+from policysearch.errors import InputError
+from policysearch.run import TrainConfig, metric_columns_equal, read_metrics, train
+
+FAST = dict(task="reacher2d", algo="lqr", seed=0)
+
+
+def cli(*args, env=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "policysearch.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def one_line_exit_2(r, needle: str) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def snapshot(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file() and p.name != rundir.LOCK_NAME}
+
+
+@pytest.fixture(scope="module")
+def one_iteration(tmp_path_factory) -> Path:
+    """A finished 1-iteration reacher2d run, copied by the tests that damage it."""
+    out = tmp_path_factory.mktemp("base") / "run"
+    train(TrainConfig(iterations=1, out=out, **FAST))
+    return out
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True)
+    for p in src.iterdir():
+        if p.is_file():
+            (dst / p.name).write_bytes(p.read_bytes())
+    return dst
+
+
+# ----------------------------------------------------------------------------- atomic writes
+
+
+def test_write_bytes_replaces_atomically_and_cleans_up_on_failure(tmp_path, monkeypatch):
+    path = tmp_path / "f.txt"
+    rundir.write_text(path, "old")
+    assert path.read_text() == "old"
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(rundir.os, "fsync", full_disk)
+    with pytest.raises(rundir.RunDirError, match=r"cannot write .*f\.txt: No space left on device"):
+        rundir.write_text(path, "new")
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"], "a temporary file was left behind"
+
+
+def test_write_bytes_never_writes_through_a_link(tmp_path):
+    outside = tmp_path / "outside.txt"
+    outside.write_text("precious")
+    link = tmp_path / "d" / "metrics.csv"
+    link.parent.mkdir()
+    link.symlink_to(outside)
+    with pytest.raises(rundir.RunDirError, match="symbolic link"):
+        rundir.write_text(link, "x")
+    assert outside.read_text() == "precious"
+
+
+# ----------------------------------------------------------------------------- data loss
+
+
+KILLER = r"""
+import os, signal, sys, tempfile
+target, nth = sys.argv[1], int(sys.argv[2])
+from policysearch import rundir
+write = rundir.write_bytes
+count = 0
+def killing_write(path, data):
+    global count
+    if os.path.basename(str(path)) == target:
+        count += 1
+        if count == nth:  # half the new content in the temporary file, then SIGKILL before the rename
+            fd, _ = tempfile.mkstemp(dir=os.path.dirname(str(path)), prefix="." + target + ".", suffix=".tmp")
+            os.write(fd, data[: len(data) // 2])
+            os.kill(os.getpid(), signal.SIGKILL)
+    return write(path, data)
+rundir.write_bytes = killing_write
+from policysearch import cli
+cli.main(sys.argv[3:])
+"""
+
+
+@pytest.mark.parametrize("target,nth", [
+    ("metrics.csv", 2),  # the rewrite with iteration 2's row (the first write is the resume's)
+    ("config.json", 1),  # the resumed run's first write
+    ("checkpoint.npz", 1),
+    ("checkpoint.json", 1),
+    ("learning_curve.png", 1),
+])
+def test_a_kill_during_any_file_write_loses_nothing(reacher_run, one_iteration, tmp_path, target, nth):
+    """A 1-iteration run is resumed to 3 iterations and SIGKILLed in the middle of a write of
+    `target`; the same command again finishes with the metrics of a run never interrupted."""
+    out = copy_run(one_iteration, tmp_path / "run")
+    args = ["train", "--iterations", "3", "--seed", "0", "--out", str(out)]
+    r = subprocess.run([sys.executable, "-c", KILLER, target, str(nth), *args], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
+    assert json.loads((out / "config.json").read_text())["seed"] == 0  # never empty or partial
+    r = cli(*args)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = read_metrics(out / "metrics.csv")
+    assert [int(x["iteration"]) for x in rows] == [1, 2, 3]
+    assert metric_columns_equal(read_metrics(reacher_run / "metrics.csv")[:3], rows)
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")], "temporary files left behind"
+
+
+def test_results_without_a_checkpoint_are_not_overwritten(one_iteration, tmp_path):
+    out = copy_run(one_iteration, tmp_path / "run")
+    (out / "checkpoint.npz").unlink()
+    before = snapshot(out)
+    r = cli("train", "--iterations", "1", "--seed", "3", "--out", out)
+    one_line_exit_2(r, "no checkpoint to resume from; pass --no-resume to start over")
+    assert snapshot(out) == before
+    r = cli("train", "--iterations", "1", "--seed", "3", "--out", out, "--no-resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((out / "config.json").read_text())["seed"] == 3
+
+
+def test_a_run_killed_before_its_first_checkpoint_may_start_again(tmp_path):
+    """metrics.csv with a header only (a run killed in iteration 1) holds nothing to lose."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.csv").write_text("iteration,samples\n")
+    (out / "config.json").write_text("{}")
+    train(TrainConfig(iterations=1, out=out, **FAST))
+    assert len(read_metrics(out / "metrics.csv")) == 1
+
+
+def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    with rundir.lock(out):
+        with pytest.raises(rundir.RunDirError, match=r"in use by another run \(process \d+\)"):
+            train(TrainConfig(iterations=1, out=out, **FAST))
+        r = cli("train", "--iterations", "1", "--out", out)
+        one_line_exit_2(r, "is in use by another run")
+    assert not (out / "metrics.csv").exists()
+    train(TrainConfig(iterations=1, out=out, **FAST))  # the lock went with its holder
+
+
+def test_two_concurrent_runs_cannot_interleave(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "policysearch.cli", "train", "--iterations", "300", "--out", str(out)]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    metrics = out / "metrics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (metrics.is_file() and len(metrics.read_text().splitlines()) >= 2):
+        time.sleep(0.05)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.poll() is None, "the first run ended before the second started"
+    first.send_signal(signal.SIGINT)
+    first.wait(timeout=120)
+    one_line_exit_2(second, "in use by another run")
+    rows = [int(r["iteration"]) for r in read_metrics(metrics)]
+    assert rows == list(range(1, len(rows) + 1)) and len(rows) >= 1
+
+
+@pytest.mark.parametrize("iteration,needle", [(-5, "negative counters"), (100, "is at iteration 100 but")])
+def test_checkpoint_counters_are_checked_against_the_metrics(one_iteration, tmp_path, iteration, needle):
+    out = copy_run(one_iteration, tmp_path / "run")
+    from policysearch import tasks
+
+    template = lqr_flm.init(lqr_flm.Config(), tasks.make("reacher2d"), jax.random.PRNGKey(0))
+    state, meta = checkpoint.load(out / "checkpoint", template)
+    state = state._replace(iteration=np.asarray(iteration, np.asarray(state.iteration).dtype))
+    checkpoint.save(out / "checkpoint", state, {**meta, "iteration": iteration})
+    before = snapshot(out)
+    with pytest.raises(rundir.RunDirError, match=needle):
+        train(TrainConfig(iterations=5, out=out, **FAST))
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("name", ["metrics.csv", "learning_curve.png", "config.json", "checkpoint.npz"])
+def test_a_run_refuses_to_write_through_a_link(tmp_path, name):
+    outside = tmp_path / "outside"
+    outside.write_text("precious")
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / name).symlink_to(outside)
+    r = cli("train", "--iterations", "1", "--out", out)
+    one_line_exit_2(r, "is a symbolic link")
+    assert outside.read_text() == "precious"
+
+
+@pytest.mark.parametrize("out", ["", "."])
+def test_the_current_directory_is_not_a_run_directory(tmp_path, out):
+    (tmp_path / "keep.txt").write_text("mine")
+    r = subprocess.run([sys.executable, "-m", "policysearch.cli", "train", "--iterations", "1", "--out", out],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    one_line_exit_2(r, "is the current directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
+
+
+# ----------------------------------------------------------------------------- filesystem errors
+
+
+def test_filesystem_errors_are_one_line(tmp_path):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    one_line_exit_2(cli("train", "--out", a_file), "is an existing file")
+    one_line_exit_2(cli("train", "--out", a_file / "sub"), "cannot create the run directory")
+    one_line_exit_2(cli("train", "--out", "/proc/policysearch-x"), "cannot create the run directory /proc/policysearch-x")
+    if os.geteuid() != 0:  # root writes into read-only directories
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        one_line_exit_2(cli("train", "--out", ro / "run"), "cannot create the run directory")
+
+
+# ----------------------------------------------------------------------------- damaged run files
+
+
+def _damage(out: Path, how: str) -> None:
+    npz = out / "checkpoint.npz"
+    if how == "truncated checkpoint":
+        data = npz.read_bytes()
+        npz.write_bytes(data[: len(data) // 2])
+    elif how == "empty checkpoint":
+        npz.write_bytes(b"")
+    elif how == "random bytes":
+        npz.write_bytes(np.random.default_rng(0).bytes(4096))
+    elif how == "no config.json":
+        (out / "config.json").unlink()
+    elif how == "config.json a list":
+        (out / "config.json").write_text("[1, 2]")
+    elif how == "config.json invalid":
+        (out / "config.json").write_text("{not json")
+    elif how in ("no wall_s", "no __meta__"):
+        with np.load(npz) as data:
+            arrays = {k: data[k] for k in data.files}
+        meta = json.loads(str(arrays.pop("__meta__")))
+        if how == "no wall_s":
+            del meta["wall_s"]
+            arrays["__meta__"] = np.asarray(json.dumps(meta))
+        else:
+            (out / "checkpoint.json").unlink()
+        np.savez(npz, **arrays)
+
+
+@pytest.mark.parametrize("how,needle", [
+    ("truncated checkpoint", "checkpoint.npz is not a readable npz archive"),
+    ("empty checkpoint", "checkpoint.npz is not a readable npz archive"),
+    ("random bytes", "checkpoint.npz is not a readable npz archive"),
+    ("no config.json", "has a checkpoint but no config.json"),
+    ("config.json a list", "config.json holds a JSON list"),
+    ("config.json invalid", "config.json is not valid JSON"),
+    ("no wall_s", "no valid wall_s"),
+    ("no __meta__", "has no metadata"),
+])
+def test_damaged_run_files_are_one_line_naming_the_file(one_iteration, tmp_path, how, needle):
+    out = copy_run(one_iteration, tmp_path / "run")
+    _damage(out, how)
+    before = snapshot(out)
+    line = one_line_exit_2(cli("train", "--iterations", "2", "--out", out), needle)
+    assert "pickle" not in line  # never suggest an unsafe load
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("how,needle", [("truncated checkpoint", "not a readable npz archive"),
+                                        ("config.json a list", "holds a JSON list")])
+def test_render_of_a_damaged_run_is_one_line(one_iteration, tmp_path, how, needle):
+    out = copy_run(one_iteration, tmp_path / "run")
+    _damage(out, how)
+    one_line_exit_2(cli("render", "--run", out, "--out", tmp_path / "v.gif", "--width", 32, "--height", 32), needle)
+
+
+# ----------------------------------------------------------------------------- messages and settings
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--lqr.max-step-mult", "nan"], "lqr.max_step_mult=nan is not a finite number"),
+    (["--lqr.init-gain", "inf"], "lqr.init_gain=inf is not a finite number"),
+    (["--lqr.init-var", "inf"], "lqr.init_var=inf is not a finite number"),
+    (["--lqr.init", "pd", "--lqr.init-vel-mult", "nan"], "lqr.init_vel_mult=nan is not a finite number"),
+    (["--lqr.dynamics-reg", "nan"], "lqr.dynamics_reg=nan is not a finite number"),
+    (["--lqr.dynamics-reg", "-1"], "lqr.dynamics_reg=-1.0 is out of range"),
+    (["--lqr.dynamics-reg", "inf"], "lqr.dynamics_reg=inf is not a finite number"),
+    (["--lqr.prior-strength", "inf"], "lqr.prior_strength=inf is not a finite number"),
+    (["--seed", str(2**63)], "seed=9223372036854775808 is out of range"),
+    (["--seed", "-1"], "seed=-1 is out of range"),
+    (["--task-options", "wu=inf"], "wu=inf is not finite"),
+    (["--task-options", "wp=-inf"], "wp=-inf is not finite"),
+    (["--task-options", "alpha=-1"], "alpha=-1.0 is out of range; allowed: > 0"),
+    (["--task-options", "wu=-1"], "wu=-1.0 is out of range; allowed: >= 0"),
+    (["--task-options", "l2=-1"], "l2=-1.0 is out of range"),
+    (["--task-options", "wp_final=-1"], "wp_final=-1.0 is out of range"),
+    (["--lqr.samples", "1000000000"], "needs about"),
+    (["--lqr.samples", "10000000"], "needs about"),
+    (["--task-options", "T=100000"], "needs about"),
+])
+def test_bad_settings_are_refused_before_the_run_starts(tmp_path, args, needle):
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    one_line_exit_2(cli("train", "--iterations", "1", "--out", out, *args), needle)
+    assert not out.exists() or not any(out.iterdir())
+    assert time.monotonic() - t0 < 60
+
+
+def test_a_resume_with_other_settings_names_them(one_iteration, tmp_path):
+    out = copy_run(one_iteration, tmp_path / "run")
+    before = snapshot(out)
+    one_line_exit_2(cli("train", "--iterations", "2", "--out", out, "--lqr.kl-step", "2"),
+                    "different configuration (lqr.kl_step: 1.0 -> 2.0)")
+    assert snapshot(out) == before
+
+
+def test_an_invalid_mujoco_gl_stops_rendering_only(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="bogus")
+    r = cli("train", "--iterations", "1", "--out", tmp_path / "run", env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    one_line_exit_2(cli("render", "--out", tmp_path / "v.gif", env=env), "MUJOCO_GL='bogus' is not valid")
+
+
+def test_render_of_a_reward_only_task_says_why(tmp_path):
+    one_line_exit_2(cli("render", "--task", "gym:Hopper-v5", "--out", tmp_path / "v.gif"), "needs a task with")
+
+
+def test_a_run_directory_cannot_make_render_import_code(one_iteration, tmp_path):
+    marker = tmp_path / "imported"
+    evil = tmp_path / "evil.py"
+    evil.write_text(f"open({str(marker)!r}, 'w').close()\n")
+    for task in (f"{evil}:Task", "gym:evil_module_xyz:Env"):
+        out = copy_run(one_iteration, tmp_path / f"run-{len(task)}")
+        config = json.loads((out / "config.json").read_text())
+        (out / "config.json").write_text(json.dumps({**config, "task": task}))
+        one_line_exit_2(cli("render", "--run", out, "--out", tmp_path / "v.gif"), "imports code")
+        assert not marker.exists()
+
+
+def _interrupt(cmd, wait_for, tmp_path):
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not wait_for() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+def test_ctrl_c_is_one_line_that_says_what_is_saved(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "policysearch.cli", "train", "--iterations", "50", "--out", str(out)]
+    t0 = time.monotonic()
+    code, err = _interrupt(cmd, lambda: time.monotonic() - t0 > 0.8, tmp_path)  # during start-up (imports)
+    assert code == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    code, err = _interrupt(cmd, lambda: (out / "checkpoint.npz").is_file(), tmp_path)
+    assert code == 130 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and "are saved in" in err and "rerun the same command" in err, err
+    r = cli("train", "--iterations", "2", "--out", out)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_ctrl_c_before_the_first_iteration_says_nothing_was_saved(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "policysearch.cli", "train", "--iterations", "50", "--out", str(out)]
+    code, err = _interrupt(cmd, lambda: (out / "config.json").is_file(), tmp_path)
+    assert code == 130 and "Traceback" not in err, err
+    if not (out / "checkpoint.npz").exists():  # interrupted before iteration 1 completed, as intended
+        assert "nothing was saved" in err, err
+
+
+def test_a_run_prints_nothing_on_stderr(tmp_path):
+    r = cli("train", "--iterations", "1", "--out", tmp_path / "run")
+    assert r.returncode == 0 and r.stderr.strip() == "", r.stderr
+
+
+# ----------------------------------------------------------------------------- the library
+
+
+def test_step_refuses_a_state_and_trajectories_of_another_task():
+    from policysearch import tasks
+    from policysearch.sampler import LockstepSampler
+
+    cfg = lqr_flm.Config()
+    reacher, point = tasks.make("reacher2d"), tasks.make("pointmass")
+    state = lqr_flm.init(cfg, reacher, jax.random.PRNGKey(0))
+    sampler = LockstepSampler()
+    traj = sampler.sample(reacher, lqr_flm.policy(cfg, state, reacher), reacher.train_conditions, 5,
+                          jax.random.PRNGKey(1))
+    with pytest.raises(ValueError, match="pointmass-v0 needs"):
+        lqr_flm.step(cfg, point, state, traj)
+    short = traj._replace(X=traj.X[:, :, :10])
+    with pytest.raises(ValueError, match="T \\(steps\\) = 10"):
+        lqr_flm.step(cfg, reacher, state, short)
+
+
+@pytest.mark.parametrize("n", [0, -1, 2.5, True])
+def test_sampler_refuses_bad_rollout_counts(n):
+    from policysearch import tasks
+    from policysearch.sampler import LockstepSampler
+
+    task = tasks.make("reacher2d")
+    state = lqr_flm.init(lqr_flm.Config(), task, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="n \\(rollouts per condition\\) must be a positive integer"):
+        LockstepSampler().sample(task, lqr_flm.policy(lqr_flm.Config(), state, task), task.train_conditions, n,
+                                 jax.random.PRNGKey(0))
+
+
+def test_sampler_refuses_controllers_of_other_conditions_or_sizes():
+    from policysearch import tasks
+    from policysearch.sampler import LockstepSampler
+
+    reacher, point = tasks.make("reacher2d"), tasks.make("pointmass")
+    state = lqr_flm.init(lqr_flm.Config(), reacher, jax.random.PRNGKey(0))
+    policy = lqr_flm.policy(lqr_flm.Config(), state, reacher)
+    with pytest.raises(ValueError, match="1 conditions"):
+        LockstepSampler().sample(reacher, policy, reacher.train_conditions[:1], 2, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="dX=4"):
+        LockstepSampler().sample(point, policy, point.train_conditions[:2], 2, jax.random.PRNGKey(0))
+
+
+def test_task_options_of_the_wrong_type_are_refused():
+    from policysearch import tasks
+
+    with pytest.raises(InputError, match="wu=None of reacher2d-v0 is not a float"):
+        tasks.make("reacher2d", {"wu": None})
+    with pytest.raises(InputError, match="T=2.5 of reacher2d-v0 is not a int"):
+        tasks.make("reacher2d", {"T": 2.5})
+
+
+def test_one_condition_trains(tmp_path):
+    out = train(TrainConfig(task="swimmer", task_options=("train=1", "T=20"), iterations=1, out=tmp_path / "r"))
+    rows = read_metrics(out / "metrics.csv")
+    assert len(rows) == 1 and "cond0/cost" in rows[0] and "cond1/cost" not in rows[0]
