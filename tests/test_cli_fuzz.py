@@ -82,7 +82,9 @@ def _run_cli(argv: list[str]) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# derandomize: CI draws the same 40 examples every time (drop it locally for fresh draws).
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(args=arguments())
 def test_any_train_command_exits_0_or_2_in_a_few_lines(existing_run, args):
     before = _files(existing_run)

@@ -451,3 +451,20 @@ def test_one_condition_trains(tmp_path):
     out = train(TrainConfig(task="swimmer", task_options=("train=1", "T=20"), iterations=1, out=tmp_path / "r"))
     rows = read_metrics(out / "metrics.csv")
     assert len(rows) == 1 and "cond0/cost" in rows[0] and "cond1/cost" not in rows[0]
+
+
+def test_a_non_finite_initial_controller_is_refused_before_iteration_1(tmp_path, monkeypatch):
+    """A task's own initial controller with a NaN gain (settings alone cannot make one now)."""
+    from policysearch import local_lqr
+
+    made = local_lqr.initial_controller
+
+    def nan_gains(config, task, condition):
+        ctrl = made(config, task, condition)
+        return ctrl._replace(K=np.full(np.shape(ctrl.K), np.nan))
+
+    monkeypatch.setattr(local_lqr, "initial_controller", nan_gains)
+    out = tmp_path / "run"
+    with pytest.raises(InputError, match="the initial state has non-finite values in traj.ctrl.K"):
+        train(TrainConfig(iterations=1, out=out, **FAST))
+    assert not (out / "checkpoint.npz").exists()
