@@ -201,6 +201,39 @@ class MDGPSConfig:
         _choice("mdgps.", self, "step_rule", ("classic", "policy"))
 
 
+@dataclasses.dataclass(frozen=True)
+class GPSConfig:
+    """`gps`: guided policy search with unknown dynamics, Levine & Abbeel 2014's Algorithm 1
+    (docs/maths.md sec. 4): per-condition controllers updated by the KL-constrained LQR with the
+    policy-agreement term lambda_{i,t} KL(p_i || pi_theta), the network fitted to minimize
+    sum lambda_{i,t} KL(pi_theta || p_i) on the same samples, and lambda += nu KL after each
+    iteration (a penalty method)."""
+
+    samples: int = 5  # rollouts of each controller per iteration (paper: 5 with the GMM prior)
+    traj: TrajConfig = TrajConfig()  # dynamics, GMM prior, KL step, initial controllers
+    policy: PolicyConfig = PolicyConfig()
+    init_policy_std: float = 1.0  # policy noise before its first fit
+    eval_rollouts: int = 1  # rollouts of the policy's mean per condition in `evaluate` (0: none)
+    nu: float = 10.0  # multiplier step: lambda_{i,t} += nu * KL_{i,t} after each iteration (paper: 10)
+    init_lambda: float = 0.01  # lambda_{i,t} before the first increment (reference code's initial policy weight)
+    max_lambda: float = 1e6  # lambda is capped here (a penalty method's multipliers grow without bound)
+    # Penalty on the policy's entropy, as a fraction of the KL's curvature: sigma^2 =
+    # (1 - entropy_penalty) / mean precision (paper sec. 4: speeds convergence; 0: none)
+    entropy_penalty: float = 0.0
+
+    def __post_init__(self):
+        _check_types("gps.", self)
+        _check("gps.", self, [
+            ("samples", self.samples >= 2, ">= 2"),
+            ("init_policy_std", self.init_policy_std > 0, "> 0"),
+            ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
+            ("nu", self.nu >= 0, ">= 0"),
+            ("init_lambda", self.init_lambda > 0, "> 0 (the policy fit is weighted by lambda)"),
+            ("max_lambda", self.max_lambda >= self.init_lambda, ">= init_lambda"),
+            ("entropy_penalty", 0 <= self.entropy_penalty < 1, "in [0, 1)"),
+        ])
+
+
 # ----------------------------------------------------------------------------- sampling and runs
 
 

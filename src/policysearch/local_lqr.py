@@ -199,6 +199,7 @@ def update(
     key: jax.Array,
     reference: LinearGaussian | None = None,
     anchor: LinearGaussian | None = None,
+    agreement: lqr.Agreement | None = None,
 ) -> tuple[TrajState, Info]:
     """One iteration of the core for every condition (see the module docstring): `local_models`
     then `improve`, compiled together as one program.
@@ -214,13 +215,15 @@ def update(
       reference: [M, ...] controllers the KL is measured against (default: state.ctrl).
       anchor: [M, ...] the controllers whose expected cost under the new model is the step
         adaptation's "actual" (default: state.ctrl, the sampled ones).
+      agreement: [M, ...] constrained GPS's policy-agreement term (the policy's linearization
+        and the multipliers lambda [M, T]), added to every condition's objective (None: none).
 
     Returns:
       (state with the new controllers, Info).
     """
     model = local_models(config, cost_fn, state, X, U, diverged, goal, key)
     reference = state.ctrl if reference is None else reference
-    return improve(config, state, model, reference, anchor)
+    return improve(config, state, model, reference, anchor, agreement)
 
 
 def local_models(config: TrajConfig, cost_fn, state: TrajState, X, U, diverged, goal, key) -> LocalModel:
@@ -231,12 +234,12 @@ def local_models(config: TrajConfig, cost_fn, state: TrajState, X, U, diverged, 
 
 
 def improve(config: TrajConfig, state: TrajState, model: LocalModel, reference: LinearGaussian,
-            anchor: LinearGaussian | None = None) -> tuple[TrajState, Info]:
+            anchor: LinearGaussian | None = None, agreement: lqr.Agreement | None = None) -> tuple[TrajState, Info]:
     """Step adaptation, the KL-constrained update and accept/reject for every condition,
     from its local model (`local_models`); arguments as `update`'s. Traced inside `update`'s
     program."""
     one = functools.partial(_improve_one, config)
-    return jax.lax.map(lambda a: one(*a), (state, model, reference, anchor))
+    return jax.lax.map(lambda a: one(*a), (state, model, reference, anchor, agreement))
 
 
 def _local_model_one(config: TrajConfig, cost_fn, s: TrajState, X, U, diverged, goal, key) -> LocalModel:
@@ -258,7 +261,7 @@ def _local_model_one(config: TrajConfig, cost_fn, s: TrajState, X, U, diverged, 
     return LocalModel(dyn, cost, bX, bU, count, mix, jnp.asarray(K, s.gmm_k.dtype), sample_cost, bad_samples)
 
 
-def _improve_one(config: TrajConfig, s: TrajState, model: LocalModel, reference, anchor):
+def _improve_one(config: TrajConfig, s: TrajState, model: LocalModel, reference, anchor, agreement):
     """One condition's update from its local model: every argument without the M axis."""
     T = s.ctrl.T
     ctrl = s.ctrl
@@ -299,7 +302,7 @@ def _improve_one(config: TrajConfig, s: TrajState, model: LocalModel, reference,
 
     def one_pass(p: Pass) -> Pass:
         inputs = jax.tree.map(lambda b, a: jnp.where(p.fallback, b, a), back_in, new_in)
-        upd = lqr.kl_constrained_update(*inputs, dual)
+        upd = lqr.kl_constrained_update(*inputs, dual, agreement)
         status = jnp.where(p.fallback, p.status, classify(upd))
         fail_t = jnp.where(p.fallback, p.fail_t, upd.fail_t)
         again = ~p.fallback & (status != OK) & s.has_prev

@@ -55,15 +55,44 @@ class Backward(NamedTuple):
     fail_t: jax.Array  # [] largest t whose Quu is not PD, -1 if none
 
 
-def augmented_cost(cost: QuadraticCost, prev: LinearGaussian, eta: jax.Array):
-    """Quadratic terms of l/eta - log p_old(u|x). Returns C~ [T,dZ,dZ], c~ [T,dZ]."""
-    K, k, P = prev.K, prev.k, prev.P
+class Agreement(NamedTuple):
+    """Constrained GPS's policy-agreement term (Levine & Abbeel 2014, sec. 4; docs/maths.md
+    sec. 4): weight_t * KL(p(u|x) || policy(u|x)) added to the trajectory objective, with the
+    policy linearized as a linear-Gaussian controller."""
+
+    policy: LinearGaussian  # [T, ...] the policy's linearization at the samples
+    weight: jax.Array  # [T] the multipliers lambda_t >= 0
+
+
+def _neg_log_quadratic(ctrl: LinearGaussian):
+    """Quadratic and linear terms of -log ctrl(u|x) in z = [x; u] (constants dropped):
+    [[K^T P K, -K^T P], [-P K, P]] and [K^T P k; -P k]. Returns [T,dZ,dZ], [T,dZ]."""
+    K, k, P = ctrl.K, ctrl.k, ctrl.P
     KtP = jnp.swapaxes(K, -1, -2) @ P  # [T, dX, dU]
     top = jnp.concatenate([KtP @ K, -KtP], axis=-1)
     bottom = jnp.concatenate([-P @ K, P], axis=-1)
-    C_kl = jnp.concatenate([top, bottom], axis=-2)
-    c_kl = jnp.concatenate([(KtP @ k[..., None])[..., 0], -(P @ k[..., None])[..., 0]], axis=-1)
-    return cost.C / eta + C_kl, cost.c / eta + c_kl
+    C = jnp.concatenate([top, bottom], axis=-2)
+    c = jnp.concatenate([(KtP @ k[..., None])[..., 0], -(P @ k[..., None])[..., 0]], axis=-1)
+    return C, c
+
+
+def augmented_cost(cost: QuadraticCost, prev: LinearGaussian, eta: jax.Array, agreement: Agreement | None = None):
+    """Quadratic terms of l/eta - log p_old(u|x). Returns C~ [T,dZ,dZ], c~ [T,dZ].
+
+    With a policy-agreement term (weights lambda_t, linearized policy pi), the Lagrangian
+    E_p[l] + lambda_t KL(p || pi) + eta (KL(p || p_old) - eps) has the max-entropy solution
+    of (l - lambda_t log pi - eta log p_old) / (eta + lambda_t), which is this with
+    lambda_t = 0.
+    """
+    C_kl, c_kl = _neg_log_quadratic(prev)
+    if agreement is None:
+        return cost.C / eta + C_kl, cost.c / eta + c_kl
+    C_pi, c_pi = _neg_log_quadratic(agreement.policy)
+    lam = agreement.weight
+    scale = 1.0 / (eta + lam)  # [T]
+    C = (cost.C + lam[:, None, None] * C_pi + eta * C_kl) * scale[:, None, None]
+    c = (cost.c + lam[:, None] * c_pi + eta * c_kl) * scale[:, None]
+    return C, c
 
 
 def backward(C: jax.Array, c: jax.Array, dyn: LinearDynamics) -> Backward:
@@ -192,7 +221,7 @@ def no_update(prev: LinearGaussian) -> Update:
     return Update(_zeros(prev), z, z, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False), jnp.asarray(0), z)
 
 
-def _solve_pd(cost, dyn, prev, eta, cfg: DualConfig):
+def _solve_pd(cost, dyn, prev, eta, cfg: DualConfig, agreement: Agreement | None = None):
     """Backward pass at eta, raising eta (eta += del, del *= 2) until every Q_uu is PD.
 
     The first pass at eta itself is the loop's first iteration, so the backward pass is
@@ -200,7 +229,7 @@ def _solve_pd(cost, dyn, prev, eta, cfg: DualConfig):
     """
 
     def attempt(eta):
-        C, c = augmented_cost(cost, prev, eta)
+        C, c = augmented_cost(cost, prev, eta, agreement)
         return backward(C, c, dyn)
 
     def cond(s):
@@ -229,12 +258,15 @@ def kl_constrained_update(
     eta0: jax.Array,
     epsilon: jax.Array,
     cfg: DualConfig = DualConfig(),
+    agreement: Agreement | None = None,
 ) -> Update:
     """New controller minimizing the expected cost with D_KL(p || prev) ~= epsilon.
 
     cost: quadratic cost expansion [T, ...]; dyn: fitted dynamics; prev: the
     controller the samples came from; eta0: [] starting dual (last iteration's);
-    epsilon: [] KL bound (kl_step * step_mult * T).
+    epsilon: [] KL bound (kl_step * step_mult * T); agreement: constrained GPS's
+    policy-agreement term (None: none), which enters the objective but not the KL
+    bound (see `augmented_cost`).
 
     The search runs in log eta. Until the root is bracketed it moves by factors of
     10 (as the reference code's geometric bisection does at its ends); once a KL
@@ -247,7 +279,7 @@ def kl_constrained_update(
     log_eps = jnp.log(epsilon)
 
     def evaluate(eta):
-        eta, bw = _solve_pd(cost, dyn, prev, eta, cfg)
+        eta, bw = _solve_pd(cost, dyn, prev, eta, cfg, agreement)
         ctrl = from_precision(bw.K, bw.k, jnp.where(bw.fail_t >= 0, prev.P, bw.Quu))
         mu, sig = forward(ctrl, dyn)
         kl = jnp.sum(kl_per_step(ctrl, prev, mu[:, :dX], sig[:, :dX, :dX]))

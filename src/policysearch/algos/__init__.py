@@ -88,6 +88,8 @@ REGISTRY: dict[str, Entry] = {
               _config.LQRFLMConfig, "policysearch.algos.lqr_flm"),
         Entry("mdgps", "mirror-descent guided policy search: a neural-network policy guided by KL-constrained LQR "
               "controllers", _config.MDGPSConfig, "policysearch.algos.mdgps"),
+        Entry("gps", "guided policy search (Levine & Abbeel 2014, Algorithm 1): a neural-network policy and "
+              "controllers kept in agreement by multipliers on their KL", _config.GPSConfig, "policysearch.algos.gps"),
     )
 }
 

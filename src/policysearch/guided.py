@@ -1,0 +1,161 @@
+"""What the guided policy search algorithms share: one network policy for every condition,
+trained by supervised learning on the linear-Gaussian controllers' samples
+(docs/maths.md sec. 3). `mdgps` (mirror descent) and `gps` (Levine & Abbeel 2014,
+Algorithm 1) call these; neither calls the other.
+
+- `NetworkPolicy`: the network as a sampler policy (mean action plus scaled noise);
+- `fit_policy`: the supervised fit toward the controllers at the sampled states, with per
+  condition-and-step weights (mdgps: 1; gps: the multipliers lambda_{i,t});
+- `linearize_all`: the policy as one linear-Gaussian controller per condition;
+- `policy_kl`: E_x KL(pi_theta(u|o(x)) || p_i(u|x)) at the sampled states, per condition and step;
+- `keep_finite_fit`: accept a fit only when it is finite (else keep the last good network);
+- `evaluate`, `policy_columns`, `policy_headline`, `policy_curves`: the network alone on the
+  training and the test conditions, as metrics, columns and curves.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from policysearch import local_lqr
+from policysearch import policy as pol
+from policysearch.algos import Curve
+from policysearch.lingauss import LinearGaussian
+from policysearch.sampler import Sampler
+
+
+class NetworkPolicy:
+    """The network as a sampler policy: u = mu(o(x)) + noise_scale * sigma * noise, one
+    network for every condition."""
+
+    def __init__(self, config: pol.PolicyConfig, params: pol.PolicyParams, task, noise_scale: float = 1.0):
+        self._config, self._params, self._task = config, params, task
+        self._std = np.asarray(params.std) * noise_scale
+
+    def __call__(self, t, x, noise):
+        obs = jnp.asarray(self._task.observation(x))
+        return np.asarray(_policy_mean(self._config, self._params, obs)) + self._std * noise
+
+
+_policy_mean = jax.jit(pol.mean, static_argnums=0)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "observe"))
+def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: LinearGaussian, X, use, key,
+               weight=None, entropy_penalty=0.0):
+    """The supervised fit on samples X [M, N, T, dX] toward the controllers ctrl [M, T, ...]:
+    min sum_{i,t,n} w_{i,t} (mu(o_{itn}) - mu_{itn})^T P_{it} (mu(o_{itn}) - mu_{itn}), then
+    sigma^2 = (1 - entropy_penalty) / diag(weighted mean of P). That is KL(pi || p_i) weighted
+    by w, with the policy's entropy penalized by entropy_penalty (in [0, 1)) per unit weight.
+
+    Conditions with use [M] False are left out; weight [M, T] (None: all 1) is normalized
+    to mean 1 over the points used. Returns (params, opt_state, loss before, loss after).
+    """
+    M, N, T, _ = X.shape
+    mu, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
+    dU = mu.shape[-1]
+    prec = jnp.broadcast_to(P[:, None], (M, N) + P.shape[1:]).reshape(-1, dU, dU)
+    obs = observe(X).reshape(M * N * T, -1)
+    w = jnp.ones((M, T), X.dtype) if weight is None else jnp.asarray(weight, X.dtype)
+    w = jnp.broadcast_to(w[:, None, :], (M, N, T)) * use.astype(X.dtype)[:, None, None]
+    mean_used = jnp.sum(w) / jnp.maximum(jnp.sum(w > 0), 1)
+    w = w / jnp.maximum(mean_used, 1e-300)
+    w = w.reshape(-1)
+    params = pol.rewhiten(params, obs, weights=w)  # the same function, whitened for the new data
+    params, opt_state, before, after = pol.fit(config, params, opt_state, obs, mu.reshape(-1, dU), prec, w, key)
+    return params._replace(std=params.std * jnp.sqrt(1.0 - entropy_penalty)), opt_state, before, after
+
+
+@functools.partial(jax.jit, static_argnames=("config", "observe"))
+def linearize_all(config: pol.PolicyConfig, params, observe, X):
+    """The policy linearized at each condition's samples X [M, N, T, dX]: [M, T, ...]."""
+    return jax.vmap(lambda x: pol.linearize(config, params, observe, x))(X)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "observe"))
+def policy_kl(config: pol.PolicyConfig, params: pol.PolicyParams, observe, ctrl: LinearGaussian, X) -> jax.Array:
+    """E_n KL(pi_theta(u | o(x_n)) || p_i(u | x_n)) at the sampled states X [M, N, T, dX] of
+    each condition i, against its controller ctrl [M, T, ...]. Returns [M, T], each >= 0.
+
+    With pi = N(m, Sp) (Sp = diag(sigma^2)) and p = N(K x + k, S), P = S^-1:
+    KL = 1/2 [tr(P Sp) + (K x + k - m)^T P (K x + k - m) - dU + log|S| - log|Sp|].
+    """
+    mu_p, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
+    m = pol.mean(config, params, observe(X))  # [M, N, T, dU]
+    d = mu_p - m
+    var = params.std**2
+    dU = var.shape[0]
+    quad = jnp.einsum("mntu,mtuv,mntv->mt", d, P, d) / X.shape[1]
+    tr = jnp.einsum("mtuu,u->mt", P, var)
+    logdet_S = -jnp.linalg.slogdet(P)[1]  # [M, T]
+    kl = 0.5 * (tr + quad - dU + logdet_S - jnp.sum(jnp.log(var)))
+    return jnp.maximum(kl, 0.0)
+
+
+def keep_finite_fit(old, new) -> tuple[tuple, list[str]]:
+    """(params, opt_state, before, after) of a fit, or the old network and state with the
+    event "policy:nonfinite_fit" when the fit produced a non-finite number."""
+    (params, opt_state), (new_params, new_opt, before, after) = old, new
+    if not (bool(local_lqr._finite(new_params)) and bool(local_lqr._finite(new_opt))):
+        return (params, opt_state, float(before), float("nan")), ["policy:nonfinite_fit"]
+    return (new_params, new_opt, float(before), float(after)), []
+
+
+def evaluate(policy_config: pol.PolicyConfig, params: pol.PolicyParams, rollouts: int, task, iteration: int,
+             sampler: Sampler) -> dict:
+    """The policy's mean action rolled out on the training and the test conditions.
+
+    Returns policy/train_metric, policy/test_metric (means over conditions), per-condition
+    policy/train{m} and policy/test{m}, and policy extras (e.g. policy/train_inserted). The
+    noise key is fixed by the iteration, so evaluation never touches the training's keys.
+    """
+    if rollouts == 0:
+        return {}
+    out = {}
+    key = jax.random.fold_in(jax.random.PRNGKey(7), int(iteration))
+    net = NetworkPolicy(policy_config, params, task, noise_scale=0.0)
+    for split in ("train", "test"):
+        conds = task.conditions(split)
+        if not conds:
+            continue
+        traj = sampler.sample(task, net, conds, rollouts, key)
+        values, extras = [], {}
+        for m, c in enumerate(conds):
+            value = local_lqr.nanmean(task.metric(traj.X[m], traj.U[m], c))
+            out[f"policy/{split}{m}"] = value
+            values.append(value)
+            for name, v in task.metric_extras(traj.X[m], traj.U[m], c).items():
+                extras.setdefault(name, []).append(float(np.mean(v)))
+        out[f"policy/{split}_metric"] = local_lqr.nanmean(values)
+        for name, v in extras.items():
+            out[f"policy/{split}_{name}"] = float(np.mean(v))
+    return out
+
+
+def policy_columns(task) -> list[str]:
+    """The network's metrics.csv columns (after the LQR family's)."""
+    cols = ["policy/train_metric", "policy/test_metric", "policy/loss_before", "policy/loss_after", "time/policy_s"]
+    for split in ("train", "test"):
+        cols += [f"policy/{split}_{name}" for name in task.extra_metric_names]
+        cols += [f"policy/{split}{m}" for m in range(len(task.conditions(split)))]
+    return cols
+
+
+def policy_headline(task) -> list[tuple[str, str]]:
+    return local_lqr.headline(task)[:2] + [("pol train", "policy/train_metric"), ("pol test", "policy/test_metric"),
+                                           ("kl", "kl"), ("step", "step_mult")]
+
+
+def policy_curves(task) -> list[Curve]:
+    metric = task.metric_name
+    per_cond = [Curve(f"cond{m}/metric", f"c{m}", metric, "thin") for m in range(len(task.train_conditions))]
+    return per_cond + [
+        Curve("metric", "controllers, mean", metric),
+        Curve("policy/train_metric", "policy, train", metric),
+        Curve("policy/test_metric", "policy, test", metric, "dashed"),
+        Curve("cost", "controllers, mean", "total cost"),
+    ]
