@@ -291,6 +291,28 @@ class TrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Measure a run's saved policy: its metric and the task's extras per condition, with mean
+    actions (no exploration noise) unless --noise. The network where the algorithm has one,
+    the controllers otherwise."""
+
+    run: Path  # run directory (config.json and checkpoint.npz)
+    conditions: Literal["train", "test", "all"] = "all"  # which conditions ("all": those the policy acts on)
+    episodes: int = 1  # rollouts per condition
+    noise: bool = False  # sample the policy's exploration noise instead of its mean action
+    json: bool = False  # print JSON instead of a table
+    seed: int = 0  # seeds the rollouts' noise (with --noise)
+
+    def __post_init__(self):
+        _check_types("", self)
+        _check("", self, [
+            ("episodes", 1 <= self.episodes <= 10_000, "1 .. 10000"),
+            ("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]"),
+        ])
+        _choice("", self, "conditions", ("train", "test", "all"))
+
+
+@dataclasses.dataclass(frozen=True)
 class RenderConfig:
     """Render one rollout per condition of a run's policy (or of the initial one) to a video."""
 

@@ -31,7 +31,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from policysearch import algos, checkpoint, rundir, tasks
-from policysearch.config import RenderConfig, TrainConfig
+from policysearch.config import EvalConfig, RenderConfig, TrainConfig
 from policysearch.errors import InputError, RunError
 from policysearch.plotting import plot_learning_curve
 from policysearch.sampler import make_sampler
@@ -518,6 +518,99 @@ def metric_columns_equal(a: list[dict], b: list[dict]) -> bool:
     return strip(a) == strip(b)
 
 
+# ----------------------------------------------------------------------------- eval and render
+
+
+def _load_run(run_dir: Path, task_given: str | None, purpose: str):
+    """(train config, task, algorithm, state, meta) of a finished or running run directory.
+
+    Raises InputError (one line) for a directory that is not a run, a damaged or foreign one,
+    or a task that imports code the command line did not name.
+    """
+    if not run_dir.is_dir() or not checkpoint.exists(run_dir / "checkpoint"):
+        raise InputError(f"run={str(run_dir)!r} is not a run directory (needs config.json and checkpoint.npz)")
+    saved = _read_config(run_dir / "config.json", purpose)
+    try:
+        train_cfg = config_from_dict(saved)
+    except (TypeError, ValueError) as e:  # a config.json edited by hand: unknown values, wrong types
+        raise rundir.RunDirError(f"{run_dir / 'config.json'} is not a valid run configuration: "
+                                 f"{' '.join(str(e).split())}") from None
+    if task_given is not None and tasks.resolve(task_given) != tasks.resolve(train_cfg.task):
+        raise InputError(f"task={task_given!r} differs from the run's task {train_cfg.task!r}")
+    if tasks.imports_code(train_cfg.task) and task_given is None:
+        # A run directory may come from someone else: its config.json must not make us import code.
+        raise InputError(f"the run's task {train_cfg.task!r} imports code (a module or file); name it on the "
+                         f"command line to {purpose} it: --task {train_cfg.task}")
+    task = tasks.make(train_cfg.task, train_cfg.task_options)
+    algo = algos.get(train_cfg.algo)
+    _check_task(algo, task)
+    state = algo.init(train_cfg.algo_config, task, _key(train_cfg.seed))
+    state, meta = checkpoint.load(run_dir / "checkpoint", state)
+    return train_cfg, task, algo, state, meta
+
+
+def evaluate(cfg: EvalConfig, task_given: str | None = None) -> dict:
+    """Rolls a run's saved policy out and measures it per condition.
+
+    Returns {"run", "task", "algo", "iteration", "policy" ("network" or "controllers"),
+    "noise", "episodes", "conditions": [{"split", "index", "name", "metric", extras...}],
+    "<split>_metric": mean over the split's conditions}. The network's mean action on the
+    training conditions reproduces the run's last policy/train{m} metrics.
+    """
+    train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), task_given, "evaluate")
+    splits = algo.eval_splits if cfg.conditions == "all" else (cfg.conditions,)
+    if cfg.conditions != "all" and cfg.conditions not in algo.eval_splits:
+        raise InputError(f"--conditions {cfg.conditions}: algorithm {algo.name} has a policy for the "
+                         f"{' and '.join(algo.eval_splits)} conditions only (one controller per training condition)")
+    splits = tuple(sp for sp in splits if task.conditions(sp))
+    if not splits:
+        raise InputError(f"--conditions {cfg.conditions}: task {task.id} has no {cfg.conditions} conditions; "
+                         f"it has {len(task.train_conditions)} train and {len(task.test_conditions)} test")
+    policy = algo.eval_policy(train_cfg.algo_config, state, task, noise=cfg.noise)
+    sampler = make_sampler(train_cfg.sampler)
+    key = _key(cfg.seed)
+    out = {"run": str(cfg.run), "task": task.id, "algo": algo.name, "iteration": int(meta.get("iteration", -1)),
+           "policy": "network" if "test" in algo.eval_splits else "controllers", "noise": cfg.noise,
+           "episodes": cfg.episodes, "metric_name": task.metric_name, "conditions": []}
+    for split in splits:
+        conds = task.conditions(split)
+        noise = None if cfg.noise else np.zeros((len(conds), cfg.episodes, task.T, task.dU))
+        traj = sampler.sample(task, policy, conds, cfg.episodes, key, noise=noise)
+        values = []
+        for m, c in enumerate(conds):
+            row = {"split": split, "index": m, "name": c.name,
+                   "metric": nanmean_or_nan(task.metric(traj.X[m], traj.U[m], c))}
+            row.update({k: float(np.mean(v)) for k, v in task.metric_extras(traj.X[m], traj.U[m], c).items()})
+            row["diverged"] = int(np.sum(traj.diverged[m]))
+            out["conditions"].append(row)
+            values.append(row["metric"])
+        out[f"{split}_metric"] = nanmean_or_nan(values)
+    return out
+
+
+def nanmean_or_nan(values) -> float:
+    values = np.asarray(values, dtype=float)
+    return float(np.nanmean(values)) if np.any(~np.isnan(values)) else float("nan")
+
+
+def eval_table(result: dict) -> Table:
+    """The result of `evaluate` as a table: one row per condition."""
+    extras = sorted({k for r in result["conditions"] for k in r} - {"split", "index", "name", "metric", "diverged"})
+    noise = "with exploration noise" if result["noise"] else "mean actions"
+    table = Table(title=f"{result['task']} / {result['algo']} at iteration {result['iteration']}: the "
+                        f"{result['policy']}, {noise}, {result['episodes']} episode(s) per condition", padding=(0, 1))
+    for col in ("split", "condition", result["metric_name"], *extras, "diverged"):
+        table.add_column(col, justify="left" if col in ("split", "condition") else "right")
+    for r in result["conditions"]:
+        table.add_row(r["split"], r["name"], _number(r["metric"]), *(_number(r.get(e)) for e in extras),
+                      str(r["diverged"]))
+    for split in ("train", "test"):
+        if f"{split}_metric" in result:
+            table.add_row(f"[bold]{split}[/]", "[bold]mean[/]", f"[bold]{_number(result[f'{split}_metric'])}[/]",
+                          *("" for _ in extras), "")
+    return table
+
+
 # ----------------------------------------------------------------------------- render
 
 
@@ -527,35 +620,19 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
 
     rendering.check_gl()
     console = console or Console()
-    if cfg.run is not None:
-        run_dir = Path(cfg.run)
-        if not run_dir.is_dir() or not checkpoint.exists(run_dir / "checkpoint"):
-            raise InputError(f"run={str(run_dir)!r} is not a run directory (needs config.json and checkpoint.npz)")
-        saved = _read_config(run_dir / "config.json", "render")
-        try:
-            train_cfg = config_from_dict(saved)
-        except (TypeError, ValueError) as e:  # a config.json edited by hand: unknown values, wrong types
-            raise rundir.RunDirError(f"{run_dir / 'config.json'} is not a valid run configuration: "
-                                     f"{' '.join(str(e).split())}") from None
-        if cfg.task is not None and tasks.resolve(cfg.task) != tasks.resolve(train_cfg.task):
-            raise InputError(f"task={cfg.task!r} differs from the run's task {train_cfg.task!r}")
-        if tasks.imports_code(train_cfg.task) and cfg.task is None:
-            # A run directory may come from someone else: its config.json must not make us import code.
-            raise InputError(f"the run's task {train_cfg.task!r} imports code (a module or file); name it on the "
-                             f"command line to render it: --task {train_cfg.task}")
-        if cfg.task_options:
-            raise InputError("task_options come from the run's config.json when --run is given; drop --task-options")
-    else:
-        train_cfg = TrainConfig(task=cfg.task or "reacher2d", task_options=cfg.task_options)
-    task = tasks.make(train_cfg.task, train_cfg.task_options)
-    algo = algos.get(train_cfg.algo)
-    _check_task(algo, task)
-    algo_cfg = train_cfg.algo_config
-    state = algo.init(algo_cfg, task, _key(train_cfg.seed))
     label = "initial policy"
     if cfg.run is not None:
-        state, meta = checkpoint.load(Path(cfg.run) / "checkpoint", state)
-        label = f"iteration {meta['iteration']}"
+        if cfg.task_options:
+            raise InputError("task_options come from the run's config.json when --run is given; drop --task-options")
+        train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), cfg.task, "render")
+        label = f"iteration {meta.get('iteration')}"
+    else:
+        train_cfg = TrainConfig(task=cfg.task or "reacher2d", task_options=cfg.task_options)
+        task = tasks.make(train_cfg.task, train_cfg.task_options)
+        algo = algos.get(train_cfg.algo)
+        _check_task(algo, task)
+        state = algo.init(train_cfg.algo_config, task, _key(train_cfg.seed))
+    algo_cfg = train_cfg.algo_config
     shown = algo.eval_policy(algo_cfg, state, task)
     conds = task.train_conditions
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)

@@ -25,7 +25,10 @@ An algorithm is a module that defines
   with the last completed iteration saved, and exits with code 3);
 - optionally `evaluate(config, task, state, sampler) -> metrics` (rollouts that are not
   training samples, e.g. a network alone on the test conditions) and `eval_policy(config,
-  state, task)` (what `policysearch render` shows; default: `policy`);
+  state, task, noise=False)` (what `policysearch render` shows and `policysearch eval`
+  measures; default: `policy`; with noise=False the mean action, and a policy whose noise
+  comes from the sampler gets zero noise); `EVAL_SPLITS`, the condition splits that policy
+  acts on (default: ("train",), as one controller per training condition);
 - optionally `memory_bytes(config, task) -> int`: an estimate of an iteration's peak memory
   from the sizes alone, which the runner compares with the memory available before it
   allocates anything (a run that cannot fit is refused with the estimate in the message).
@@ -124,8 +127,17 @@ class Algorithm:
         self.curves: Callable[..., list[Curve]] = module.curves
         self.collect: Callable[..., Any] = getattr(module, "collect", self._collect_rollouts)
         self.evaluate: Callable[..., dict] | None = getattr(module, "evaluate", None)
-        self.eval_policy: Callable[..., Any] = getattr(module, "eval_policy", module.policy)
+        self._eval_policy: Callable[..., Any] = getattr(module, "eval_policy", module.policy)
+        self.eval_splits: tuple[str, ...] = tuple(getattr(module, "EVAL_SPLITS", ("train",)))
         self.memory_bytes: Callable[..., int] | None = getattr(module, "memory_bytes", None)
+
+    def eval_policy(self, config, state, task, noise: bool = False):
+        """The policy `render` shows and `eval` measures (its mean action unless noise)."""
+        import inspect
+
+        if "noise" in inspect.signature(self._eval_policy).parameters:
+            return self._eval_policy(config, state, task, noise=noise)
+        return self._eval_policy(config, state, task)
 
     def _collect_rollouts(self, config, task, state, sampler, key):
         """The default: config.samples rollouts of the algorithm's policy per training condition."""

@@ -64,9 +64,12 @@ def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
     return LinearGaussianPolicy(state.traj.ctrl)
 
 
-def eval_policy(config: Config, state: State, task) -> guided.NetworkPolicy:
-    """What `render` shows and `evaluate` measures: the network's mean action."""
-    return guided.NetworkPolicy(config.policy, state.policy, task, noise_scale=0.0)
+EVAL_SPLITS = ("train", "test")  # one network for every condition
+
+
+def eval_policy(config: Config, state: State, task, noise: bool = False) -> guided.NetworkPolicy:
+    """What `render` shows and `eval` measures: the network's mean action (with its noise if noise)."""
+    return guided.NetworkPolicy(config.policy, state.policy, task, noise_scale=1.0 if noise else 0.0)
 
 
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
