@@ -30,7 +30,7 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--lqr.prior", "gp"], "Expected one of ('gmm', 'none')"),
         (["train", "--task", "gym:CartPole-v1"], "is not a MuJoCo environment"),
         (["render", "--out", "video.avi"], "allowed: .mp4, .gif"),
-        (["frobnicate"], "valid commands: train, render, tasks, algos"),
+        (["frobnicate"], "valid commands: train, eval, render, tasks, algos"),
         (["train", "--task-options", "foo=1"], "valid options: T, frame_skip, wu"),
         (["train", "--task-options", "T=ten"], "task option T='ten' of reacher2d-v0 is not a valid int"),
         (["train", "--task", "peg2d", "--task-options", "T=1"], "T=1 of peg2d-v0 is out of range; allowed: >= 2"),

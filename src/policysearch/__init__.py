@@ -1,9 +1,9 @@
 """policysearch: policy search for robot control in MuJoCo.
 
 Guided policy search under unknown dynamics (KL-constrained LQR on local linear
-models fitted with a GMM prior) and mirror-descent guided policy search with
-neural-network policies, on MuJoCo tasks. Trust-region policy optimization and
-known-dynamics guided policy search are planned (see the README).
+models fitted with a GMM prior), guided policy search with neural-network policies (the
+paper's Algorithm 1 and its mirror-descent form), on MuJoCo tasks. Trust-region policy
+optimization and known-dynamics guided policy search are planned (see the README).
 
 Importing the package enables JAX's 64-bit mode: the LQR's Riccati recursion and
 the dynamics fits need float64. Networks that want float32 ask for it explicitly.
