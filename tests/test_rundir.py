@@ -468,3 +468,21 @@ def test_a_non_finite_initial_controller_is_refused_before_iteration_1(tmp_path,
     with pytest.raises(InputError, match="the initial state has non-finite values in traj.ctrl.K"):
         train(TrainConfig(iterations=1, out=out, **FAST))
     assert not (out / "checkpoint.npz").exists()
+
+
+def test_a_full_disk_at_the_checkpoint_leaves_a_directory_that_resumes(tmp_path, monkeypatch):
+    """The row of an iteration whose checkpoint could not be written is taken back, so the same
+    command, once there is space, runs (not 'results without a checkpoint')."""
+    out = tmp_path / "run"
+    real_save = checkpoint.save
+
+    def full_disk(*args, **kwargs):
+        raise rundir.RunDirError(f"cannot write {out / 'checkpoint.npz'}: No space left on device")
+
+    monkeypatch.setattr(checkpoint, "save", full_disk)
+    with pytest.raises(rundir.RunDirError, match="No space left on device"):
+        train(TrainConfig(iterations=1, out=out, **FAST))
+    assert read_metrics(out / "metrics.csv") == []
+    monkeypatch.setattr(checkpoint, "save", real_save)
+    train(TrainConfig(iterations=1, out=out, **FAST))
+    assert len(read_metrics(out / "metrics.csv")) == 1

@@ -301,7 +301,14 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
                 # checkpoint, which the resumed run drops and recomputes identically.
                 _write_metrics(metrics_path, columns, rows)
                 with _interrupts_deferred():  # the checkpoint and the count that reports it change together
-                    checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
+                    try:
+                        checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall,
+                                                      "task": task.id})
+                    except rundir.RunDirError:  # e.g. a full disk: take the row back, so the run resumes
+                        rows.pop()
+                        with contextlib.suppress(rundir.RunDirError):
+                            _write_metrics(metrics_path, columns, rows)
+                        raise
                     _ACTIVE["saved"] = int(state.iteration)
                 status = "  ".join(f"{label} {_number(row.get(col))}" for label, col in headline)
                 if row.get("events"):
