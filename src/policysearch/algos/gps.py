@@ -16,7 +16,8 @@ iteration, from N rollouts of every p_i:
    (a lambda-weighted, precision-weighted regression of the mean, the variance in closed
    form, optionally with its entropy penalized: `guided.fit_policy`);
 4. raise the multipliers: lambda_{i,t} += nu KL(pi_theta || p_i) at the sampled states of
-   step t (`guided.policy_kl`), capped at max_lambda.
+   step t (`guided.policy_kl`), capped at max_lambda; a condition whose update was rejected
+   keeps its multipliers.
 
 The controllers are what is sampled; the network alone is measured by `evaluate` on the
 training and the test conditions. `mdgps` (mirror descent) stands beside it and shares the
@@ -116,8 +117,11 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     if bool(ok.any()):
         (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
     kl = guided.policy_kl(config.policy, params, observe, ts.ctrl, X)  # [M, T]
-    kl_ok = jnp.all(jnp.isfinite(kl), axis=1)
-    lam = raise_multipliers(state.lam, jnp.where(kl_ok[:, None], kl, 0.0), ok & kl_ok, config.nu, config.max_lambda)
+    # A condition whose update was rejected (its controller fell back) keeps its multipliers:
+    # the KL to a fallen-back controller at the new samples measures the rejection, not the
+    # disagreement the penalty step is for.
+    use = ok & jnp.all(jnp.isfinite(kl), axis=1) & (jnp.asarray(info.status) == local_lqr.OK)
+    lam = raise_multipliers(state.lam, jnp.where(use[:, None], kl, 0.0), use, config.nu, config.max_lambda)
     t3 = time.perf_counter()
 
     metrics = local_lqr.metrics(task, conds, traj.X, traj.U, ts, info)
