@@ -353,6 +353,7 @@ def test_a_run_directory_cannot_make_render_import_code(one_iteration, tmp_path)
         config = json.loads((out / "config.json").read_text())
         (out / "config.json").write_text(json.dumps({**config, "task": task}))
         one_line_exit_2(cli("render", "--run", out, "--out", tmp_path / "v.gif"), "imports code")
+        one_line_exit_2(cli("eval", out), "imports code")
         assert not marker.exists()
 
 

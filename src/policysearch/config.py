@@ -297,6 +297,7 @@ class EvalConfig:
     the controllers otherwise."""
 
     run: Path  # run directory (config.json and checkpoint.npz)
+    task: str | None = None  # the run's task, needed when it imports code (module:Class, file.py:Class)
     conditions: Literal["train", "test", "all"] = "all"  # which conditions ("all": those the policy acts on)
     episodes: int = 1  # rollouts per condition
     noise: bool = False  # sample the policy's exploration noise instead of its mean action

@@ -556,7 +556,7 @@ def _load_run(run_dir: Path, task_given: str | None, purpose: str):
     return train_cfg, task, algo, state, meta
 
 
-def evaluate(cfg: EvalConfig, task_given: str | None = None) -> dict:
+def evaluate(cfg: EvalConfig) -> dict:
     """Rolls a run's saved policy out and measures it per condition.
 
     Returns {"run", "task", "algo", "iteration", "policy" ("network" or "controllers"),
@@ -564,7 +564,7 @@ def evaluate(cfg: EvalConfig, task_given: str | None = None) -> dict:
     "<split>_metric": mean over the split's conditions}. The network's mean action on the
     training conditions reproduces the run's last policy/train{m} metrics.
     """
-    train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), task_given, "evaluate")
+    train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), cfg.task, "evaluate")
     splits = algo.eval_splits if cfg.conditions == "all" else (cfg.conditions,)
     if cfg.conditions != "all" and cfg.conditions not in algo.eval_splits:
         raise InputError(f"--conditions {cfg.conditions}: algorithm {algo.name} has a policy for the "
