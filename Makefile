@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install train test benchmark clean
+.PHONY: install train test benchmark results clean
 
 $(STAMP): pyproject.toml
 	@# Offscreen rendering (MUJOCO_GL=egl) needs EGL and Mesa's software drivers.
@@ -30,6 +30,10 @@ test: $(STAMP)
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/iteration_timing.py --write docs/benchmarks.md
 	$(BIN)/python -m pytest -q -m slow
+
+## Paper 3's network-policy results (docs/results.md and its figures): tasks x gps, mdgps x 3 seeds.
+results: $(STAMP)
+	$(BIN)/python benchmarks/results.py --write docs/results.md
 
 clean:
 	rm -rf $(VENV) runs

@@ -1,0 +1,185 @@
+"""Paper 3's network-policy results, reproduced: tasks x algorithms x seeds, curves and targets.
+
+Each job is an ordinary `policysearch train` run (through `policysearch.run.train`) into its
+own directory under --runs, so the sweep is resumable: a finished job is skipped (its
+checkpoint is at the iteration count), a killed one resumes. Then, per task,
+
+- a figure docs/img/results-<task>.png: the network alone (no controller) on the training
+  conditions (solid) and the test conditions (dashed) against total samples, the median over
+  seeds with the range between the best and the worst seed shaded, one colour per algorithm;
+- a table of the issue's targets, each line marked met or missed, median and worst over
+  the seeds, with the paper's figure beside ours.
+
+    python benchmarks/results.py                                  # every task, gps and mdgps, seeds 0-2
+    python benchmarks/results.py --tasks peg2d --write docs/results.md
+    python benchmarks/results.py --tasks peg2d --algos mdgps --seeds 0 --iterations 5   # a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import io
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+import policysearch  # noqa: F401  (float64, thread defaults)
+from policysearch.run import TrainConfig, read_metrics, train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    iterations: int  # iterations per run
+    budget: int  # samples within which the target must hold
+    paper: str  # what paper 3 reports for it
+
+
+SPECS = {
+    "peg2d": TaskSpec(20, 400, "only GPS inserts on the training and the test slots; RWR found 1 of 4 training slots"),
+    "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model"),
+    "octopus": TaskSpec(10, 400, "GPS reaches the target with every degree of freedom controlled directly"),
+    "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
+}
+ALGOS = ("gps", "mdgps")
+COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
+
+
+def run_dir(runs: Path, task: str, algo: str, seed: int) -> Path:
+    return runs / f"{task}-{algo}-s{seed}"
+
+
+def run_job(runs: Path, task: str, algo: str, seed: int, iterations: int, console: Console) -> list[dict]:
+    """Trains (or resumes, or skips) one job; returns its metrics rows."""
+    out = run_dir(runs, task, algo, seed)
+    metrics = out / "metrics.csv"
+    if metrics.is_file() and len(read_metrics(metrics)) >= iterations:
+        return read_metrics(metrics)[:iterations]
+    t0 = time.perf_counter()
+    train(TrainConfig(task=task, algo=algo, iterations=iterations, seed=seed, out=out), console=Console(file=io.StringIO()))
+    console.print(f"{task} {algo} seed {seed}: {iterations} iterations in {time.perf_counter() - t0:.0f} s")
+    return read_metrics(metrics)
+
+
+def _per_condition(row: dict, split: str) -> list[float]:
+    keys = sorted((k for k in row if k.startswith(f"policy/{split}") and k[len(f"policy/{split}"):].isdigit()),
+                  key=lambda k: int(k[len(f"policy/{split}"):]))
+    return [float(row[k]) for k in keys]
+
+
+def _initial(rows: list[dict], split: str) -> list[float]:
+    return _per_condition(rows[0], split)
+
+
+def target_lines(task: str, runs_rows: list[list[dict]], spec: TaskSpec) -> list[tuple[str, list[float], bool]]:
+    """(what, per-seed values, met) for each of the task's targets, the network alone."""
+    lines = []
+    if task in ("peg2d", "peg3d"):
+        for split in ("train", "test"):
+            held, reached = [], []
+            for rows in runs_rows:
+                counts = [sum(v < 0.1 for v in _per_condition(r, split)) for r in rows]
+                held.append(min(counts[-5:]))
+                reached.append(max(c for c, r in zip(counts, rows) if int(r["samples"]) <= spec.budget))
+            lines.append((f"{split} slots inserted (of 4) in each of the last 5 iterations: >= 3", held,
+                          all(h >= 3 for h in held)))
+            lines.append((f"{split} slots inserted (of 4), best iteration within {spec.budget} samples: >= 3",
+                          reached, all(r >= 3 for r in reached)))
+    elif task == "octopus":
+        for split in ("train", "test"):
+            worst = []
+            for rows in runs_rows:
+                first = _initial(rows, split)
+                last = _per_condition(rows[-1], split)
+                worst.append(max(b / a for a, b in zip(first, last)))
+            lines.append((f"{split}: worst condition's final distance / initial: < 0.10", worst,
+                          all(w < 0.1 for w in worst)))
+    elif task == "swimmer":
+        best = []
+        for rows in runs_rows:
+            within = [r for r in rows if int(r["samples"]) <= spec.budget] or rows[:1]
+            best.append(max(float(r["policy/train_metric"]) for r in within))
+        lines.append((f"distance swum (m), best iteration within {spec.budget} samples: >= 2.1", best,
+                      all(b >= 2.1 for b in best)))
+    return lines
+
+
+def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    for algo, runs_rows in results.items():
+        n = min(len(r) for r in runs_rows)
+        xs = [int(runs_rows[0][i]["samples"]) for i in range(n)]
+        for split, style in (("train", "-"), ("test", "--")):
+            ys = np.array([[float(r[i][f"policy/{split}_metric"]) for i in range(n)] for r in runs_rows])
+            ax.plot(xs, np.median(ys, 0), style, color=COLOURS.get(algo), label=f"{algo}, {split}")
+            ax.fill_between(xs, ys.min(0), ys.max(0), color=COLOURS.get(algo), alpha=0.12)
+    if task in ("peg2d", "peg3d"):
+        ax.axhline(0.1, color="gray", lw=0.8, ls=":", label="inserted below this")
+    ax.set_xlabel("samples (rollouts)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{task}: the network alone, median and range over seeds")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=list(SPECS), choices=list(SPECS))
+    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--iterations", type=int, help="override every task's iteration count")
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="where the jobs' run directories go")
+    p.add_argument("--write", metavar="PATH", help="write the markdown page (docs/results.md) and its figures")
+    args = p.parse_args(argv)
+    console = Console()
+    lines = [
+        "# Results: paper 3's network policies",
+        "",
+        f"Generated by `python benchmarks/results.py {' '.join(sys.argv[1:] if argv is None else argv)}`. "
+        "Every figure is the network policy alone (no controller), median over seeds with the range shaded; "
+        "each target line gives the per-seed values (seeds " + ", ".join(map(str, args.seeds)) + ").",
+        "",
+    ]
+    for task in args.tasks:
+        spec = SPECS[task]
+        iterations = args.iterations or spec.iterations
+        results = {algo: [run_job(args.runs, task, algo, s, iterations, console) for s in args.seeds]
+                   for algo in args.algos}
+        lines += [f"## {task} ({iterations} iterations, 5 samples per condition per iteration)", "",
+                  f"Paper 3: {spec.paper}.", ""]
+        if args.write:
+            img = Path(args.write).parent / "img" / f"results-{task}.png"
+            img.parent.mkdir(parents=True, exist_ok=True)
+            from policysearch import tasks
+
+            figure(task, results, img, tasks.make(task).metric_name)
+            lines += [f"![{task}](img/{img.name})", ""]
+        lines += ["| algorithm | target | per seed | median | worst | met |", "|---|---|---|---:|---:|---|"]
+        for algo, runs_rows in results.items():
+            for what, values, met in target_lines(task, runs_rows, spec):
+                worst = min(values) if ">=" in what else max(values)
+                lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
+                             f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
+        lines.append("")
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        Path(args.write).write_text(text)
+        console.print(f"wrote {args.write}")
+
+
+if __name__ == "__main__":
+    main()
