@@ -97,7 +97,7 @@ def target_lines(task: str, runs_rows: list[list[dict]], spec: TaskSpec) -> list
                 first = _initial(rows, split)
                 last = _per_condition(rows[-1], split)
                 worst.append(max(b / a for a, b in zip(first, last)))
-            lines.append((f"{split}: worst condition's final distance / initial: < 0.10", worst,
+            lines.append((f"{split}: worst condition's final distance / its first iteration's: < 0.10", worst,
                           all(w < 0.1 for w in worst)))
     elif task == "swimmer":
         best = []
@@ -153,6 +153,7 @@ def main(argv=None) -> None:
         "each target line gives the per-seed values (seeds " + ", ".join(map(str, args.seeds)) + ").",
         "",
     ]
+    met_count = [0, 0]
     for task in args.tasks:
         spec = SPECS[task]
         iterations = args.iterations or spec.iterations
@@ -170,10 +171,14 @@ def main(argv=None) -> None:
         lines += ["| algorithm | target | per seed | median | worst | met |", "|---|---|---|---:|---:|---|"]
         for algo, runs_rows in results.items():
             for what, values, met in target_lines(task, runs_rows, spec):
+                met_count[0] += met
+                met_count[1] += 1
                 worst = min(values) if ">=" in what else max(values)
                 lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
                              f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
         lines.append("")
+    lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines.** The figures come from the code as it "
+                  "is; a missed line is a missed target, not a rounding.", ""]
     text = "\n".join(lines)
     print(text)
     if args.write:
