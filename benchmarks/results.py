@@ -135,6 +135,23 @@ def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: 
     plt.close(fig)
 
 
+def _test_gif(task: str, results: dict, args, img_dir: Path) -> str:
+    """A GIF (policysearch render) of the network of the run closest to the test slots at its
+    last iteration, on the test conditions; returns its markdown line."""
+    from policysearch.config import RenderConfig
+    from policysearch.run import render
+
+    best = min(((float(rows[-1]["policy/test_metric"]), algo, seed) for algo, runs_rows in results.items()
+                for seed, rows in zip(args.seeds, runs_rows)))
+    metric, algo, seed = best
+    gif = img_dir / f"results-{task}-test.gif"
+    render(RenderConfig(out=gif, run=run_dir(args.runs, task, algo, seed), conditions="test", width=100, height=75),
+           console=Console(file=io.StringIO()))
+    return (f"![{task} test slots]({Path('img') / gif.name}) The network of {algo} seed {seed} after its last "
+            f"iteration on the four test slots it never trained on (mean distance {metric:.3g}; `policysearch render "
+            f"--run ... --conditions test`).")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", nargs="+", default=list(SPECS), choices=list(SPECS))
@@ -168,6 +185,8 @@ def main(argv=None) -> None:
 
             figure(task, results, img, tasks.make(task).metric_name)
             lines += [f"![{task}](img/{img.name})", ""]
+            if task in ("peg2d", "peg3d"):
+                lines += [_test_gif(task, results, args, img.parent), ""]
         lines += ["| algorithm | target | per seed | median | worst | met |", "|---|---|---|---:|---:|---|"]
         for algo, runs_rows in results.items():
             for what, values, met in target_lines(task, runs_rows, spec):

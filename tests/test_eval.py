@@ -81,3 +81,14 @@ def test_eval_command_prints_a_table_or_json_and_refuses_what_is_not_a_run(gps_r
         r = cli(*args)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1 and needle in lines[0], r.stderr
+
+
+def test_render_shows_the_network_on_the_test_conditions(gps_run, tmp_path):
+    r = cli("render", "--run", gps_run, "--conditions", "test", "--out", tmp_path / "t.gif", "--width", 32,
+            "--height", 32)
+    assert r.returncode == 0 and "2 test conditions" in r.stdout.replace("\n", " "), r.stderr
+    assert (tmp_path / "t.gif").stat().st_size > 0
+    lqr_run = train(TrainConfig(task="reacher2d", algo="lqr", iterations=1, out=tmp_path / "lqr"))
+    r = cli("render", "--run", lqr_run, "--conditions", "test", "--out", tmp_path / "u.gif")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "train conditions only" in lines[0], r.stderr

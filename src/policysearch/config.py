@@ -324,10 +324,12 @@ class RenderConfig:
     seed: int = 0  # seeds the rollouts' noise
     width: int = 320  # pixels per condition
     height: int = 240
+    conditions: Literal["train", "test"] = "train"  # which conditions ("test" needs a network policy)
 
     def __post_init__(self):
         _check_types("", self)
         _check("", self, [("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]")])
+        _choice("", self, "conditions", ("train", "test"))
         if Path(self.out).suffix not in (".mp4", ".gif"):
             raise ConfigError(f"out={str(self.out)!r} has an unsupported format; allowed: .mp4, .gif")
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):

@@ -622,7 +622,7 @@ def eval_table(result: dict) -> Table:
 
 
 def render(cfg: RenderConfig, console: Console | None = None) -> Path:
-    """Samples one recorded rollout per training condition and writes the video."""
+    """Samples one recorded rollout per condition (training, or test with a network) and writes the video."""
     from policysearch import render as rendering
 
     rendering.check_gl()
@@ -640,12 +640,18 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
         _check_task(algo, task)
         state = algo.init(train_cfg.algo_config, task, _key(train_cfg.seed))
     algo_cfg = train_cfg.algo_config
+    if cfg.conditions not in algo.eval_splits:
+        raise InputError(f"--conditions {cfg.conditions}: algorithm {algo.name} has a policy for the "
+                         f"{' and '.join(algo.eval_splits)} conditions only (one controller per training condition)")
+    conds = task.conditions(cfg.conditions)
+    if not conds:
+        raise InputError(f"--conditions {cfg.conditions}: task {task.id} has no {cfg.conditions} conditions")
     shown = algo.eval_policy(algo_cfg, state, task)
-    conds = task.train_conditions
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)
     video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
     path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
     metric = np.mean([task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds)])
-    console.print(f"wrote {path}: {task.id}, {label} ({algo.name}), {len(conds)} conditions, {video.shape[0]} frames, "
+    console.print(f"wrote {path}: {task.id}, {label} ({algo.name}), {len(conds)} {cfg.conditions} conditions, "
+                  f"{video.shape[0]} frames, "
                   f"{task.metric_name} {metric:.4g}")
     return path
