@@ -556,6 +556,22 @@ def _load_run(run_dir: Path, task_given: str | None, purpose: str):
     return train_cfg, task, algo, state, meta
 
 
+def _splits(algo: algos.Algorithm, task, which: str) -> tuple[str, ...]:
+    """The condition splits ("train", "test") that `which` ("train", "test" or "all") names,
+    among those the algorithm's policy acts on and the task has.
+
+    Raises InputError for a split the policy cannot act on, or one the task does not have.
+    """
+    if which != "all" and which not in algo.eval_splits:
+        raise InputError(f"--conditions {which}: algorithm {algo.name} has a policy for the "
+                         f"{' and '.join(algo.eval_splits)} conditions only (one controller per training condition)")
+    splits = tuple(sp for sp in (algo.eval_splits if which == "all" else (which,)) if task.conditions(sp))
+    if not splits:
+        raise InputError(f"--conditions {which}: task {task.id} has no {which} conditions; "
+                         f"it has {len(task.train_conditions)} train and {len(task.test_conditions)} test")
+    return splits
+
+
 def evaluate(cfg: EvalConfig) -> dict:
     """Rolls a run's saved policy out and measures it per condition.
 
@@ -565,14 +581,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     training conditions reproduces the run's last policy/train{m} metrics.
     """
     train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), cfg.task, "evaluate")
-    splits = algo.eval_splits if cfg.conditions == "all" else (cfg.conditions,)
-    if cfg.conditions != "all" and cfg.conditions not in algo.eval_splits:
-        raise InputError(f"--conditions {cfg.conditions}: algorithm {algo.name} has a policy for the "
-                         f"{' and '.join(algo.eval_splits)} conditions only (one controller per training condition)")
-    splits = tuple(sp for sp in splits if task.conditions(sp))
-    if not splits:
-        raise InputError(f"--conditions {cfg.conditions}: task {task.id} has no {cfg.conditions} conditions; "
-                         f"it has {len(task.train_conditions)} train and {len(task.test_conditions)} test")
+    splits = _splits(algo, task, cfg.conditions)
     policy = algo.eval_policy(train_cfg.algo_config, state, task, noise=cfg.noise)
     sampler = make_sampler(train_cfg.sampler)
     key = _key(cfg.seed)
@@ -640,12 +649,7 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
         _check_task(algo, task)
         state = algo.init(train_cfg.algo_config, task, _key(train_cfg.seed))
     algo_cfg = train_cfg.algo_config
-    if cfg.conditions not in algo.eval_splits:
-        raise InputError(f"--conditions {cfg.conditions}: algorithm {algo.name} has a policy for the "
-                         f"{' and '.join(algo.eval_splits)} conditions only (one controller per training condition)")
-    conds = task.conditions(cfg.conditions)
-    if not conds:
-        raise InputError(f"--conditions {cfg.conditions}: task {task.id} has no {cfg.conditions} conditions")
+    conds = task.conditions(_splits(algo, task, cfg.conditions)[0])
     shown = algo.eval_policy(algo_cfg, state, task)
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)
     video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
