@@ -257,6 +257,20 @@ def test_initial_controller_explores_without_diverging(task):
     assert 0.01 < moved < 0.3, moved
 
 
+def test_a_rollout_that_spins_the_arm_has_diverged(task):
+    """A torque far beyond the controllers' (the arm spins at tens of rad/s) marks the rollout
+    diverged and stops it; the initial controller's rollouts stay well inside the bound."""
+    spin = lambda t, x, noise: np.full(x.shape[:-1] + (task.dU,), 200.0)  # noqa: E731
+    conds = task.train_conditions[:1]
+    traj = LockstepSampler().sample(task, spin, conds, 1, None, noise=np.zeros((1, 1, task.T, task.dU)))
+    assert traj.diverged.all()
+    assert traj.lengths[0, 0] < task.T
+    state = lqr_flm.init(lqr_flm.Config(), task, jax.random.PRNGKey(0))
+    calm = LockstepSampler().sample(task, lqr_flm.policy(None, state, task), task.train_conditions, 3,
+                                    jax.random.PRNGKey(1))
+    assert np.abs(calm.X).max() < task.max_abs_state / 4
+
+
 @pytest.mark.slow
 def test_lqr_inserts_the_peg_in_peg2d_on_all_training_slots(tmp_path):
     """Issue 3's target: LQR with the GMM prior, 5 samples per condition and iteration, 30 iterations."""

@@ -90,6 +90,10 @@ def _disk_points(n: int, radius: float, phase: float) -> np.ndarray:
 class _PegTask(Task):
     """What peg2d and peg3d share; subclasses set the geometry and the conditions."""
 
+    # A rollout whose state leaves |x| < 20 has diverged: the arm spins (tens of rad/s, joint
+    # angles past a turn) and its feedback then commands torques of 100-1000. Working rollouts
+    # stay below 3 (docs/design.md, "Rollouts that spin the arm").
+    max_abs_state = 20.0
     metric_name = "min distance of peg tip to slot bottom"
     extra_metric_names = ("inserted",)
     xml: str  # MJCF template
