@@ -193,6 +193,22 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+def swimmer_reference() -> str:
+    """The swimmer's distance for scale: the best open-loop travelling-wave gait of
+    `swimmer_gaits.py`'s sweep in the task's horizon."""
+    import itertools
+
+    from policysearch import tasks
+    from swimmer_gaits import FREQUENCIES, PHASES, gait_distance
+
+    task = tasks.make("swimmer")
+    best = max(gait_distance(task, w, phi) for w, phi in itertools.product(FREQUENCIES, PHASES))
+    seconds = task.T * task.dt
+    return (f"For scale: the best open-loop travelling-wave gait of a sweep over frequency and phase "
+            f"(`benchmarks/swimmer_gaits.py`) covers {best:.2f} m in the same {seconds:g} s ({best / seconds:.2f} m/s); "
+            f"2.1 m in {seconds:g} s needs {2.1 / seconds:.2f} m/s (docs/design.md, \"The swimmer's distance\").")
+
+
 def _horizon_s(task_name: str) -> float:
     from policysearch import tasks
 
@@ -262,6 +278,7 @@ def main(argv=None) -> None:
         "",
     ]
     met_count = [0, 0]
+    by_target: dict[tuple[str, str], bool] = {}  # (task, target) -> met by either algorithm
     task_met: dict[str, dict[str, bool]] = {}  # task -> algorithm -> every target line met
     swim: dict[str, tuple[float, float]] = {}  # algorithm -> (network's best distance, controllers' best), medians
     for task in args.tasks:
@@ -295,13 +312,17 @@ def main(argv=None) -> None:
             for what, values, met in judged:
                 met_count[0] += met
                 met_count[1] += 1
+                by_target[task, what] = by_target.get((task, what), False) or met
                 worst = min(values) if ">=" in what else max(values)
                 lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
                              f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
         lines.append("")
+        if task == "swimmer":
+            lines += [swimmer_reference(), ""]
     lines += claims_table(task_met, swim)
-    lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines.** The figures come from the code as it "
-                  "is; a missed line is a missed target, not a rounding.", ""]
+    lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "
+                  f"{len(by_target)} targets by at least one of the algorithms.** The figures come from the code as "
+                  "it is; a missed line is a missed target, not a rounding.", ""]
     text = "\n".join(lines)
     print(text)
     if args.write:

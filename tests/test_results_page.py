@@ -85,3 +85,18 @@ def test_a_run_made_with_other_settings_is_refused_not_reused(tmp_path):
           console=Console(quiet=True))
     with pytest.raises(SystemExit, match="different configuration.*delete"):
         results.run_job(tmp_path, "pointmass", "mdgps", 0, 1, Console(quiet=True))
+
+
+def test_the_swimmer_reference_gait_swims_forward_and_standing_still_does_not():
+    """The page's scale for the swimmer: a travelling wave swims (a lag of -pi/4 forward, +pi/4
+    the other way), a zero-frequency gait does not move, and the sweep is deterministic."""
+    import swimmer_gaits
+
+    from policysearch import tasks
+
+    task = tasks.make("swimmer")
+    forward = swimmer_gaits.gait_distance(task, 6.0, -0.785)
+    assert forward > 0.5, forward
+    assert swimmer_gaits.gait_distance(task, 6.0, 0.785) < forward - 0.5
+    assert abs(swimmer_gaits.gait_distance(task, 0.0, 0.0)) < 0.05
+    assert swimmer_gaits.gait_distance(task, 6.0, -0.785) == forward
