@@ -240,6 +240,61 @@ class GPSConfig:
         ])
 
 
+@dataclasses.dataclass(frozen=True)
+class TRPOConfig:
+    """`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 5)
+    with a Gaussian MLP policy, single-path rollouts with a learned value function and GAE,
+    or the paper's vine: branch rollouts of K actions from a rollout set of saved states."""
+
+    rollouts: Literal["single", "vine"] = "single"
+    samples: int = 8  # trajectories of the policy per iteration (vine: the trunks the rollout set is drawn from)
+    width: int = 64  # hidden units per layer, policy and value function
+    depth: int = 2  # hidden layers
+    activation: Literal["softplus", "relu", "tanh"] = "tanh"
+    init_log_std: float = 0.0  # the policy's initial log standard deviation
+    max_kl: float = 0.01  # delta: the bound on the mean KL(pi_old || pi_new) per step
+    cg_iters: int = 10  # conjugate-gradient iterations
+    cg_damping: float = 0.1  # added to the Fisher matrix's diagonal
+    backtracks: int = 10  # line-search candidates: the full step times 0.5^j, j < backtracks
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95  # single path: GAE's lambda
+    vf_epochs: int = 10  # single path: passes of Adam over the batch for the value function
+    vf_batch: int = 128  # ... its minibatch size
+    vf_lr: float = 1e-3  # ... its learning rate
+    normalize_obs: bool = True  # whiten observations with the statistics of every batch so far
+    vine_states: int = 32  # vine: states in the rollout set per iteration
+    vine_actions: int = 4  # vine: K actions tried at each, one branch each (common random numbers)
+    vine_horizon: int = 50  # vine: steps of a branch (at most the task's T)
+    eval_rollouts: int = 1  # mean-action rollouts per training condition in `evaluate` (0: none)
+
+    def __post_init__(self):
+        _check_types("trpo.", self)
+        _check("trpo.", self, [
+            ("samples", 1 <= self.samples <= 4096, "in [1, 4096]"),
+            ("width", self.width >= 1, ">= 1"),
+            ("depth", self.depth >= 0, ">= 0"),
+            ("max_kl", self.max_kl > 0, "> 0"),
+            ("cg_iters", self.cg_iters >= 1, ">= 1"),
+            ("cg_damping", self.cg_damping >= 0, ">= 0"),
+            ("backtracks", self.backtracks >= 1, ">= 1"),
+            ("gamma", 0 < self.gamma <= 1, "in (0, 1]"),
+            ("gae_lambda", 0 <= self.gae_lambda <= 1, "in [0, 1]"),
+            ("vf_epochs", self.vf_epochs >= 0, ">= 0"),
+            ("vf_batch", self.vf_batch >= 1, ">= 1"),
+            ("vf_lr", self.vf_lr > 0, "> 0"),
+            ("vine_states", self.vine_states >= 1, ">= 1"),
+            ("vine_actions", self.vine_actions >= 2, ">= 2 (the surrogate compares actions at a state)"),
+            ("vine_horizon", self.vine_horizon >= 1, ">= 1"),
+            ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
+        ])
+        _choice("trpo.", self, "activation", ACTIVATION_NAMES)
+        _choice("trpo.", self, "rollouts", ("single", "vine"))
+
+    def network(self) -> PolicyConfig:
+        """The MLP's structure as a PolicyConfig (its fit settings are unused by trpo)."""
+        return PolicyConfig(width=self.width, depth=self.depth, activation=self.activation)
+
+
 # ----------------------------------------------------------------------------- sampling and runs
 
 

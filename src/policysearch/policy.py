@@ -31,7 +31,8 @@ Array = jax.Array
 
 ACTIVATIONS = {"softplus": jax.nn.softplus, "relu": jax.nn.relu, "tanh": jnp.tanh}
 
-__all__ = ["PolicyConfig", "PolicyParams", "init", "network", "mean", "whitening", "rewhiten", "controller_targets",
+__all__ = ["PolicyConfig", "PolicyParams", "init", "network", "mean", "whitening", "rewhiten", "rewhiten_to",
+           "controller_targets",
            "weighted_loss", "optimizer", "fit", "linearize"]
 
 
@@ -93,6 +94,11 @@ def rewhiten(params: PolicyParams, obs: Array, floor: float = 1e-3, weights: Arr
     for W' = W diag(s' / s) and b' = b + W (m' - m) / s.
     """
     m1, s1 = whitening(obs, floor, weights)
+    return rewhiten_to(params, m1, s1)
+
+
+def rewhiten_to(params: PolicyParams, m1: Array, s1: Array) -> PolicyParams:
+    """The same function of o as params, with whitening mean m1 [dO] and std s1 [dO] (> 0)."""
     m0, s0 = params.obs_mean, params.obs_std
     net = params.net
     first = net.layers[0]

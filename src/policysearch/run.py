@@ -35,7 +35,7 @@ from policysearch.arrays import nanmean
 from policysearch.config import EvalConfig, RenderConfig, TrainConfig
 from policysearch.errors import InputError, RunError
 from policysearch.plotting import plot_learning_curve
-from policysearch.sampler import make_sampler
+from policysearch.sampler import episode_metric, make_sampler
 
 __all__ = ["TrainConfig", "RenderConfig", "RunError", "train", "render", "read_metrics", "metric_columns_equal",
            "config_from_dict", "resolved_config", "COLUMNS"]
@@ -607,7 +607,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         values = []
         for m, c in enumerate(conds):
             row = {"split": split, "index": m, "name": c.name,
-                   "metric": nanmean(task.metric(traj.X[m], traj.U[m], c))}
+                   "metric": nanmean(episode_metric(task, traj, m, c))}
             row.update({k: float(np.mean(v)) for k, v in task.metric_extras(traj.X[m], traj.U[m], c).items()})
             row["diverged"] = int(np.sum(traj.diverged[m]))
             out["conditions"].append(row)
@@ -661,7 +661,7 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)
     video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
     path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
-    metric = np.mean([task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds)])
+    metric = np.mean([episode_metric(task, traj, m, c) for m, c in enumerate(conds)])
     console.print(f"wrote {path}: {task.id}, {label} ({algo.name}), {len(conds)} {cfg.conditions} conditions, "
                   f"{video.shape[0]} frames, "
                   f"{task.metric_name} {metric:.4g}")

@@ -116,6 +116,15 @@ class Trajectories(NamedTuple):
         return self.valid.sum(-1)
 
 
+def episode_metric(task, traj: Trajectories, m: int, condition) -> np.ndarray:
+    """The headline metric [N] of row m of traj: the episode return for tasks with rewards
+    (Gymnasium's), else the task's own `metric` of the states and actions."""
+    if traj.rewards is not None:
+        valid = traj.valid[m] if traj.valid is not None else np.ones(traj.rewards[m].shape, bool)
+        return np.sum(np.where(valid, traj.rewards[m], 0.0), axis=-1)
+    return np.asarray(task.metric(traj.X[m], traj.U[m], condition))
+
+
 class Policy(Protocol):
     def __call__(self, t: int, x: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """u [M, N, dU] from the time step, states x [M, N, dX] and unit noise [M, N, dU]."""

@@ -93,6 +93,8 @@ REGISTRY: dict[str, Entry] = {
               "controllers", _config.MDGPSConfig, "policysearch.algos.mdgps"),
         Entry("gps", "guided policy search (Levine & Abbeel 2014, Algorithm 1): a neural-network policy and "
               "controllers kept in agreement by multipliers on their KL", _config.GPSConfig, "policysearch.algos.gps"),
+        Entry("trpo", "trust-region policy optimization of a neural-network policy from rewards, single-path "
+              "(GAE) or vine (branch rollouts)", _config.TRPOConfig, "policysearch.algos.trpo"),
     )
 }
 

@@ -63,7 +63,13 @@ TEST_SEED_OFFSET = 10_000  # test conditions' seeds start here, train conditions
 class GymTask:
     """A Gymnasium MuJoCo environment with exact state save/restore."""
 
+    metric_name = "episode return"  # the sampler's rewards summed (`sampler.episode_metric`)
+    extra_metric_names: tuple[str, ...] = ()
     max_abs_state = float("inf")  # the sampler flags non-finite observations and MuJoCo instabilities only
+
+    def metric_extras(self, X, U, condition) -> dict:
+        """No secondary metrics: a Gymnasium task's measure is its return."""
+        return {}
 
     def __init__(self, env_id: str, T: int | None = None, train: int = 4, test: int = 4):
         """env_id: a Gymnasium MuJoCo id; T: steps per episode (default: the id's time limit);

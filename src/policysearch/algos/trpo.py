@@ -1,0 +1,446 @@
+"""`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 5).
+
+A Gaussian MLP policy pi_theta(u | o) = N(mu_theta(o), diag(exp(log_std))^2) with a
+state-independent log std, improved each iteration by
+
+    max_theta L(theta)  s.t.  mean_s KL(pi_old(.|s) || pi_theta(.|s)) <= max_kl,
+
+solved as the paper does: the natural-gradient direction s = A^-1 g by conjugate gradient
+on Fisher-vector products of the mean KL, the step to the bound's edge, and a backtracking
+line search that accepts only a step that improves L within the bound (`policysearch.trpo`).
+
+Two estimators of L (`--trpo.rollouts`):
+- `single`: `samples` trajectories of the policy; L = mean over their steps of
+  pi_theta / pi_old * A, with A from GAE on a value function fitted to the returns
+  (current practice, which paper 1's single path predates);
+- `vine` (paper 1, sec. 5.2): `samples` trunk trajectories, a rollout set of `vine_states`
+  of their states, `vine_actions` actions per state drawn from pi_old, and from each a branch
+  rollout of `vine_horizon` steps from the exact saved simulator state, the K branches of a
+  state sharing their action noise after the first step (common random numbers). Q is each
+  branch's discounted return; L is the self-normalized importance-sampled mean over the K
+  actions (`trpo.vine_surrogate`). Every branch's steps count as environment steps.
+
+Rewards are the task's (Gymnasium tasks) or minus its cost (the task suite). Observations
+are whitened by the running statistics of every batch so far; a new whitening changes the
+networks' first layers so that the policy stays the same function (`policy.rewhiten_to`).
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.flatten_util import ravel_pytree
+
+from policysearch import policy as pol
+from policysearch import trpo
+from policysearch.algos import AlgorithmError, Curve
+from policysearch.arrays import all_finite, nanmean
+from policysearch.config import TRPOConfig as Config
+from policysearch.errors import InputError
+from policysearch.sampler import Sampler, Trajectories, episode_metric, unit_noise
+
+NEEDS = ("reward", "model")
+EVAL_SPLITS = ("train", "test")  # one policy for every condition
+STD_FLOOR = 1e-2  # the smallest whitening std of an observation coordinate
+
+
+class Error(AlgorithmError):
+    """trpo cannot go on."""
+
+
+class State(NamedTuple):
+    """The run's state (a pytree of arrays; the checkpoint)."""
+
+    iteration: jax.Array  # [] int
+    key: jax.Array  # [2] uint32
+    samples: jax.Array  # [] int, trajectories of the policy (vine: trunks; branches are not counted)
+    env_steps: jax.Array  # [] int, every simulated step, branches included
+    policy: pol.PolicyParams  # its std is exp(log_std)
+    value: pol.PolicyParams  # the value function V(o) (an MLP with one output; std unused)
+    vf_opt: tuple  # Adam's state for value.net
+    obs_count: jax.Array  # [] float, observations in the running statistics
+    obs_mean: jax.Array  # [dO]
+    obs_var: jax.Array  # [dO]
+
+
+class VineBatch(NamedTuple):
+    trunks: Trajectories
+    obs: np.ndarray  # [S, dO] the rollout set's observations
+    actions: np.ndarray  # [S, K, dU] the actions tried at each
+    q: np.ndarray  # [S, K] the branches' discounted returns
+    branch_steps: int  # simulated steps of all branches
+
+
+def _observe(task):
+    """x -> o for the task suite (its observation), the identity for Gymnasium tasks (X is o)."""
+    return getattr(task, "observation", None) or (lambda x: x)
+
+
+def check(config: Config, task) -> None:
+    """Settings that do not fit the task: one line (InputError)."""
+    if config.rollouts == "vine" and config.vine_horizon > task.T - 1:
+        raise InputError(f"trpo.vine_horizon={config.vine_horizon} needs more steps than {task.id}'s horizon allows "
+                         f"(T={task.T}: a branch starts at step >= 1, so vine_horizon must be <= {task.T - 1})")
+
+
+def init(config: Config, task, key: jax.Array) -> State:
+    check(config, task)
+    k_pol, k_val, key = jax.random.split(jnp.asarray(key, jnp.uint32), 3)
+    net = config.network()
+    params = pol.init(net, task.dO, task.dU, k_pol, float(np.exp(config.init_log_std)))
+    value = pol.init(net, task.dO, 1, k_val, 1.0)
+    vf_opt = optax.adam(config.vf_lr).init(value.net)
+    return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), params, value, vf_opt,
+                 jnp.asarray(0.0), jnp.zeros(task.dO), jnp.ones(task.dO))
+
+
+class GaussianPolicy:
+    """The network as a sampler policy: u = mu(o) + noise_scale * std * noise."""
+
+    kind = "network"
+
+    def __init__(self, config: Config, params: pol.PolicyParams, task, noise_scale: float = 1.0):
+        self._net, self._params, self._observe = config.network(), params, _observe(task)
+        self._std = np.asarray(params.std) * noise_scale
+
+    def mean(self, x):
+        return np.asarray(_mean(self._net, self._params, jnp.asarray(self._observe(x))))
+
+    def __call__(self, t, x, noise):
+        return self.mean(x) + self._std * noise
+
+
+_mean = jax.jit(pol.mean, static_argnums=0)
+
+
+def policy(config: Config, state: State, task) -> GaussianPolicy:
+    return GaussianPolicy(config, state.policy, task)
+
+
+def eval_policy(config: Config, state: State, task, noise: bool = False) -> GaussianPolicy:
+    return GaussianPolicy(config, state.policy, task, noise_scale=1.0 if noise else 0.0)
+
+
+# ----------------------------------------------------------------------------- collection
+
+
+def _conditions(config: Config, task, iteration: int, count: int) -> list:
+    """count initial conditions for an iteration: fresh reset seeds for Gymnasium tasks, the
+    training conditions in turn for the task suite."""
+    if hasattr(task, "reset_env"):  # a Gymnasium task: its conditions are reset seeds
+        return [task.condition(iteration * count + j) for j in range(count)]
+    conds = task.train_conditions
+    return [conds[j % len(conds)] for j in range(count)]
+
+
+def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array):
+    """Single path: `samples` trajectories (one per condition row). Vine: the trunks, the
+    rollout set and its branch rollouts, all branches in one batch."""
+    it = int(state.iteration)
+    conds = _conditions(config, task, it, config.samples)
+    k_trunk, k_set, k_act, k_branch = jax.random.split(key, 4)
+    if config.rollouts == "single":
+        return sampler.sample(task, policy(config, state, task), conds, 1, k_trunk)
+    trunks = sampler.sample(task, policy(config, state, task), conds, 1, k_trunk, record=True)
+    S, K, H = config.vine_states, config.vine_actions, config.vine_horizon
+    # the rollout set: valid steps from which a branch of H steps fits in the horizon
+    usable = trunks.valid[:, 0].copy() & ~trunks.diverged[:, :1]
+    usable[:, task.T - H:] = False
+    usable[:, 0] = False  # step 0 is the reset state, shared by every trunk of a condition
+    rows, steps = np.nonzero(usable)
+    if rows.size == 0:
+        rows, steps = np.zeros(S, int), np.zeros(S, int)  # nothing usable: branch from the starts
+    rng = np.random.default_rng(np.asarray(k_set, np.uint32))
+    pick = rng.integers(0, rows.size, S)
+    rows, steps = rows[pick], steps[pick]
+    X0 = trunks.X[rows, 0, steps]  # [S, dX]
+    net = GaussianPolicy(config, state.policy, task)
+    first = net.mean(X0)[:, None] + np.asarray(state.policy.std) * unit_noise(k_act, (S, K, task.dU))
+    noise = np.repeat(unit_noise(k_branch, (S, 1, H, task.dU)), K, axis=1)  # common random numbers
+    noise[:, :, 0] = 0.0
+    branch = sampler.sample(task, _Branch(net, first), [conds[r] for r in rows], K, None,
+                            start=np.repeat(trunks.physics[rows, 0, steps][:, None], K, axis=1), horizon=H,
+                            noise=noise)
+    rewards = _rewards(task, [conds[r] for r in rows], branch, steps)  # [S, K, H]
+    live = branch.valid & ~branch.diverged[..., None]
+    q = np.sum(np.where(live, rewards, 0.0) * config.gamma ** np.arange(H), axis=-1)
+    q = np.where(branch.diverged, np.nan, q)
+    obs = np.asarray(_observe(task)(jnp.asarray(X0)))
+    return VineBatch(trunks, obs, first, q, int(branch.valid.sum()))
+
+
+class _Branch:
+    """A branch rollout's policy: the given first actions [S, K, dU], then the network."""
+
+    def __init__(self, net: GaussianPolicy, first: np.ndarray):
+        self._net, self._first, self._k = net, first, 0
+
+    def __call__(self, t, x, noise):
+        self._k += 1
+        return self._first if self._k == 1 else self._net(t, x, noise)
+
+
+def _rewards(task, conds, traj: Trajectories, t0=None) -> np.ndarray:
+    """Per-step rewards [M, N, H]: Gymnasium's, or minus the task's cost at times t0 [M] + k."""
+    if traj.rewards is not None:
+        return np.asarray(traj.rewards)
+    M, N, H, _ = traj.X.shape
+    t0 = np.zeros(M, int) if t0 is None else np.asarray(t0)
+    t = np.broadcast_to((t0[:, None] + np.arange(H))[:, None], (M, N, H))
+    goals = task.condition_goals(conds)
+    return -np.asarray(_costs(task.cost, jnp.asarray(traj.X), jnp.asarray(traj.U), jnp.asarray(t), jnp.asarray(goals)))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _costs(cost, X, U, t, goals):
+    per_step = jax.vmap(cost, (0, 0, 0, None))  # over steps
+    return jax.vmap(jax.vmap(per_step, (0, 0, 0, None)), (0, 0, 0, 0))(X, U, t, goals)
+
+
+# ----------------------------------------------------------------------------- the update
+
+
+def _flat(params: pol.PolicyParams):
+    return ravel_pytree((params.net, jnp.log(params.std)))
+
+
+@functools.partial(jax.jit, static_argnames=("net", "cg_iters", "backtracks", "vine"))
+def _policy_step(net, params: pol.PolicyParams, obs, actions, signal, weight, max_kl, cg_iters, damping, backtracks,
+                 vine: bool):
+    """One trust-region step. Single path: obs [n, dO], actions [n, dU], signal = advantages
+    [n], weight [n] (0: padding). Vine: obs [S, dO], actions [S, K, dU], signal = Q [S, K],
+    weight [S]. Returns (params, stats)."""
+    theta0, unravel = _flat(params)
+    w = weight / jnp.maximum(jnp.sum(weight), 1e-12)
+
+    def dist(theta):
+        mnet, log_std = unravel(theta)
+        return pol.mean(net, params._replace(net=mnet), obs), log_std
+
+    m0, s0 = dist(theta0)
+    m0, s0 = jax.lax.stop_gradient(m0), jax.lax.stop_gradient(s0)
+    if vine:
+        logp0 = trpo.gaussian_logp(m0[:, None], s0, actions)
+
+        def surrogate(theta):
+            m, s = dist(theta)
+            per_state = jax.vmap(lambda a, b, c: trpo.vine_surrogate(a[None], b[None], c[None]))(
+                trpo.gaussian_logp(m[:, None], s, actions), logp0, signal)
+            return jnp.sum(w * per_state)
+    else:
+        logp0 = trpo.gaussian_logp(m0, s0, actions)
+
+        def surrogate(theta):
+            m, s = dist(theta)
+            return jnp.sum(w * jnp.exp(trpo.gaussian_logp(m, s, actions) - logp0) * signal)
+
+    def kl_fn(theta):
+        m, s = dist(theta)
+        return jnp.sum(w * trpo.gaussian_kl(m0, s0, m, s))
+
+    g = jax.grad(surrogate)(theta0)
+    fvp = trpo.fisher_vector_product(kl_fn, theta0, damping)
+    direction = trpo.conjugate_gradient(fvp, g, cg_iters)
+    step = trpo.max_step(direction, fvp(direction), max_kl)
+    finite = jnp.all(jnp.isfinite(step)) & jnp.all(jnp.isfinite(g))
+    step = jnp.where(finite, step, 0.0)
+    res = trpo.line_search(surrogate, kl_fn, theta0, step, max_kl, backtracks)
+    mnet, log_std = unravel(res.theta)
+    new = params._replace(net=mnet, std=jnp.exp(log_std))
+    stats = {"kl": res.kl, "line_search_ok": res.accepted.astype(jnp.float64), "step_fraction": res.fraction,
+             "surrogate_gain": res.improvement, "grad_norm": jnp.linalg.norm(g), "finite": finite,
+             "entropy": trpo.gaussian_entropy(log_std)}
+    return new, stats
+
+
+@functools.partial(jax.jit, static_argnames=("net", "steps", "batch", "lr"))
+def _value_fit(net, value: pol.PolicyParams, opt_state, obs, target, weight, key, steps, batch, lr):
+    """`steps` Adam steps on minibatches (drawn by weight) of the squared error to target.
+    obs [n, dO], target [n], weight [n]. Returns (value, opt_state, loss before, loss after)."""
+    opt = optax.adam(lr)
+    p = weight / jnp.maximum(jnp.sum(weight), 1e-12)
+
+    def loss(vnet, idx=None):
+        o, y, ww = (obs, target, p) if idx is None else (obs[idx], target[idx], jnp.full(idx.shape, 1.0 / idx.size))
+        v = pol.mean(net, value._replace(net=vnet), o)[..., 0]
+        return jnp.sum(ww * (v - y) ** 2)
+
+    def body(carry, k):
+        vnet, st = carry
+        idx = jax.random.choice(k, obs.shape[0], (batch,), p=p)
+        grads = jax.grad(loss)(vnet, idx)
+        updates, st = opt.update(grads, st, vnet)
+        return (optax.apply_updates(vnet, updates), st), None
+
+    before = loss(value.net)
+    (vnet, opt_state), _ = jax.lax.scan(body, (value.net, opt_state), jax.random.split(key, steps))
+    return value._replace(net=vnet), opt_state, before, loss(vnet)
+
+
+@functools.partial(jax.jit, static_argnames=("net",))
+def _values(net, value: pol.PolicyParams, obs):
+    return pol.mean(net, value, obs)[..., 0]
+
+
+def _merge_stats(count, mean, var, obs: np.ndarray):
+    """Running mean and variance with a batch obs [n, dO] (Chan et al.'s parallel update)."""
+    n = obs.shape[0]
+    if n == 0:
+        return count, mean, var
+    bm, bv = obs.mean(0), obs.var(0)
+    total = count + n
+    delta = bm - mean
+    new_mean = mean + delta * n / total
+    new_var = (var * count + bv * n + delta**2 * count * n / total) / total
+    return total, new_mean, new_var
+
+
+def _episode_stats(rewards: np.ndarray, valid: np.ndarray, keep: np.ndarray) -> tuple[float, float, float]:
+    """Mean and std of the undiscounted returns and the mean length of the rollouts kept [B]."""
+    ret = np.sum(np.where(valid, rewards, 0.0), -1)[keep]
+    length = valid.sum(-1)[keep]
+    if ret.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    return float(ret.mean()), float(ret.std()), float(length.mean())
+
+
+def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
+    """One trust-region iteration from collect's batch. Returns (state, metrics)."""
+    t0 = time.perf_counter()
+    net = config.network()
+    observe = _observe(task)
+    vine = config.rollouts == "vine"
+    traj = batch.trunks if vine else batch
+    M = traj.X.shape[0]
+    conds = _conditions(config, task, int(state.iteration), M)
+    keep = ~traj.diverged[:, 0]  # [B]: diverged rollouts are dropped
+    valid = traj.valid[:, 0] & keep[:, None]  # [B, H]
+    obs = np.asarray(observe(jnp.asarray(traj.X[:, 0])))  # [B, H, dO]
+    rewards = _rewards(task, conds, traj)[:, 0]  # [B, H]
+    events = [f"trpo:diverged_rollouts={int((~keep).sum())}"] if not keep.all() else []
+
+    # running observation statistics, then the same policy and value function under them
+    count, mean, var = _merge_stats(float(state.obs_count), np.asarray(state.obs_mean), np.asarray(state.obs_var),
+                                    obs[valid])
+    params, value = state.policy, state.value
+    if config.normalize_obs and count > 0:
+        m1, s1 = jnp.asarray(mean), jnp.asarray(np.maximum(np.sqrt(var), STD_FLOOR))
+        params, value = pol.rewhiten_to(params, m1, s1), pol.rewhiten_to(value, m1, s1)
+
+    key, k_vf = jax.random.split(state.key)
+    metrics: dict = {}
+    if vine:
+        q = np.asarray(batch.q)
+        ok_states = np.all(np.isfinite(q), -1)
+        if not ok_states.all():
+            events.append(f"trpo:diverged_branches={int((~ok_states).sum())}")
+        q = np.where(ok_states[:, None], q, 0.0)
+        new, stats = _policy_step(net, params, jnp.asarray(batch.obs), jnp.asarray(batch.actions), jnp.asarray(q),
+                                  jnp.asarray(ok_states, float), config.max_kl, config.cg_iters, config.cg_damping,
+                                  config.backtracks, True)
+        metrics["value_loss"] = float("nan")
+        metrics["branch_steps"] = int(batch.branch_steps)
+    else:
+        B, H = valid.shape
+        flat_obs = jnp.asarray(obs.reshape(B * H, -1))
+        v = np.asarray(_values(net, value, flat_obs)).reshape(B, H)
+        terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
+        adv, ret = trpo.gae(jnp.asarray(rewards), jnp.asarray(v), jnp.asarray(valid), jnp.asarray(terminated),
+                            config.gamma, config.gae_lambda)
+        adv, ret = np.asarray(adv), np.asarray(ret)
+        w = valid.reshape(-1).astype(float)
+        a = adv.reshape(-1)
+        if w.sum() > 1:
+            mu = np.sum(w * a) / w.sum()
+            sd = np.sqrt(np.sum(w * (a - mu) ** 2) / w.sum())
+            a = np.where(w > 0, (a - mu) / max(sd, 1e-8), 0.0)
+        new, stats = _policy_step(net, params, flat_obs, jnp.asarray(traj.U[:, 0].reshape(B * H, -1)), jnp.asarray(a),
+                                  jnp.asarray(w), config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
+                                  False)
+        n_valid = int(w.sum())
+        vf_steps = config.vf_epochs * max(1, -(-n_valid // config.vf_batch))
+        vf_steps = 1 << max(0, (vf_steps - 1).bit_length())  # a power of 2: few compiled variants
+        vf_loss = float("nan")
+        if config.vf_epochs > 0 and n_valid > 0:
+            fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, jnp.asarray(ret.reshape(-1)),
+                                                  jnp.asarray(w), k_vf, vf_steps, config.vf_batch, config.vf_lr)
+            if bool(all_finite(fitted)) and np.isfinite(float(after)):
+                value, vf_loss = fitted, float(after)
+                state = state._replace(vf_opt=vf_opt)
+            else:
+                events.append("trpo:nonfinite_value_fit")
+        metrics["value_loss"] = vf_loss
+
+    stats = {k: float(v) for k, v in stats.items()}
+    if not stats.pop("finite") or not bool(all_finite(new)):
+        events.append("trpo:nonfinite_step")
+        new = params
+        stats.update(kl=0.0, line_search_ok=0.0, step_fraction=0.0, surrogate_gain=0.0)
+    ret_mean, ret_std, length = _episode_stats(rewards, traj.valid[:, 0], keep)
+    metric = ret_mean
+    if not hasattr(task, "reset_env"):  # the task suite: its own metric
+        per = [task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds) if keep[m]]
+        metric = nanmean(np.concatenate(per)) if per else float("nan")
+    branch = metrics.get("branch_steps", 0)
+    steps_now = int(traj.valid.sum()) + branch
+    metrics.update({
+        "metric": metric, "return_mean": ret_mean, "return_std": ret_std, "episode_length": length,
+        **stats, "env_steps_iteration": steps_now, "events": ";".join(events),
+        "time/update_s": time.perf_counter() - t0,
+    })
+    state = state._replace(iteration=state.iteration + 1, key=key, samples=state.samples + M,
+                           env_steps=state.env_steps + steps_now, policy=new, value=value,
+                           obs_count=jnp.asarray(count), obs_mean=jnp.asarray(mean), obs_var=jnp.asarray(var))
+    return state, metrics
+
+
+def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
+    """The policy's mean action on the training and the test conditions: policy/{split}_metric."""
+    if config.eval_rollouts == 0:
+        return {}
+    out = {}
+    key = jax.random.fold_in(jax.random.PRNGKey(7), int(state.iteration))
+    mean_policy = eval_policy(config, state, task)
+    for split in EVAL_SPLITS:
+        conds = list(task.conditions(split))
+        if not conds:
+            continue
+        traj = sampler.sample(task, mean_policy, conds, config.eval_rollouts, key)
+        values = [nanmean(episode_metric(task, traj, m, c)) for m, c in enumerate(conds)]
+        out[f"policy/{split}_metric"] = nanmean(values)
+    return out
+
+
+def columns(config: Config, task) -> list[str]:
+    cols = ["metric", "return_mean", "return_std", "episode_length", "kl", "entropy", "line_search_ok",
+            "step_fraction", "surrogate_gain", "grad_norm", "value_loss", "env_steps_iteration"]
+    if config.rollouts == "vine":
+        cols.append("branch_steps")
+    return cols + ["policy/train_metric", "policy/test_metric", "events", "time/update_s"]
+
+
+def headline(config: Config, task) -> list[tuple[str, str]]:
+    return [("return", "return_mean"), ("metric", "metric"), ("mean action", "policy/train_metric"), ("kl", "kl"),
+            ("ls", "line_search_ok")]
+
+
+def curves(config: Config, task) -> list[Curve]:
+    return [Curve("return_mean", "return of the sampled trajectories", "return"),
+            Curve("policy/train_metric", "the mean action, training conditions", "metric"),
+            Curve("policy/test_metric", "the mean action, test conditions", "metric", "dashed"),
+            Curve("kl", "mean KL of the step", "trust region", "thin")]
+
+
+def memory_bytes(config: Config, task) -> int:
+    """An iteration's arrays: the trajectories (and branches) with their physics states."""
+    per_step = 8 * (2 * task.dX + 2 * task.dU + 64)
+    steps = config.samples * task.T
+    if config.rollouts == "vine":
+        steps += config.vine_states * config.vine_actions * config.vine_horizon
+    return int(steps * per_step * 4)
