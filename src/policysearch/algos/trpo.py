@@ -73,7 +73,9 @@ class VineBatch(NamedTuple):
     trunks: Trajectories
     obs: np.ndarray  # [S, dO] the rollout set's observations
     actions: np.ndarray  # [S, K, dU] the actions tried at each
-    q: np.ndarray  # [S, K] the branches' discounted returns
+    q: np.ndarray  # [S, K] the branches' discounted returns over their H steps (nan: diverged)
+    end_obs: np.ndarray  # [S, K, dO] each branch's last observation
+    end_alive: np.ndarray  # [S, K] bool: the branch ran all H steps (not terminated)
     branch_steps: int  # simulated steps of all branches
 
 
@@ -171,8 +173,12 @@ def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array
     live = branch.valid & ~branch.diverged[..., None]
     q = np.sum(np.where(live, rewards, 0.0) * config.gamma ** np.arange(H), axis=-1)
     q = np.where(branch.diverged, np.nan, q)
-    obs = np.asarray(_observe(task)(jnp.asarray(X0)))
-    return VineBatch(trunks, obs, first, q, int(branch.valid.sum()))
+    observe = _observe(task)
+    last = np.maximum(branch.valid.sum(-1) - 1, 0)  # [S, K] index of each branch's last valid step
+    end_x = np.take_along_axis(branch.X, last[..., None, None], axis=2)[:, :, 0]
+    end_alive = branch.valid[..., -1] & ~branch.done & ~branch.diverged
+    return VineBatch(trunks, np.asarray(observe(jnp.asarray(X0))), first, q, np.asarray(observe(jnp.asarray(end_x))),
+                     end_alive, int(branch.valid.sum()))
 
 
 class _Branch:
@@ -335,8 +341,19 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
 
     key, k_vf = jax.random.split(state.key)
     metrics: dict = {}
+    B, H = valid.shape
+    flat_obs = jnp.asarray(obs.reshape(B * H, -1))
+    terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
+    v = np.asarray(_values(net, value, flat_obs)).reshape(B, H)
+    adv, ret = trpo.gae(jnp.asarray(rewards), jnp.asarray(v), jnp.asarray(valid), jnp.asarray(terminated),
+                        config.gamma, config.gae_lambda)
+    adv, ret = np.asarray(adv), np.asarray(ret)
+    w = valid.reshape(-1).astype(float)
     if vine:
-        q = np.asarray(batch.q)
+        # Q of each branch: its H rewards, then the value function at its last state (0 after a
+        # termination), so that a branch sees past its own horizon.
+        tail = np.asarray(_values(net, value, jnp.asarray(batch.end_obs)))
+        q = np.asarray(batch.q) + config.gamma ** config.vine_horizon * np.where(batch.end_alive, tail, 0.0)
         ok_states = np.all(np.isfinite(q), -1)
         if not ok_states.all():
             events.append(f"trpo:diverged_branches={int((~ok_states).sum())}")
@@ -344,17 +361,8 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         new, stats = _policy_step(net, params, jnp.asarray(batch.obs), jnp.asarray(batch.actions), jnp.asarray(q),
                                   jnp.asarray(ok_states, float), config.max_kl, config.cg_iters, config.cg_damping,
                                   config.backtracks, True)
-        metrics["value_loss"] = float("nan")
         metrics["branch_steps"] = int(batch.branch_steps)
     else:
-        B, H = valid.shape
-        flat_obs = jnp.asarray(obs.reshape(B * H, -1))
-        v = np.asarray(_values(net, value, flat_obs)).reshape(B, H)
-        terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
-        adv, ret = trpo.gae(jnp.asarray(rewards), jnp.asarray(v), jnp.asarray(valid), jnp.asarray(terminated),
-                            config.gamma, config.gae_lambda)
-        adv, ret = np.asarray(adv), np.asarray(ret)
-        w = valid.reshape(-1).astype(float)
         a = adv.reshape(-1)
         if w.sum() > 1:
             mu = np.sum(w * a) / w.sum()
@@ -363,19 +371,20 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         new, stats = _policy_step(net, params, flat_obs, jnp.asarray(traj.U[:, 0].reshape(B * H, -1)), jnp.asarray(a),
                                   jnp.asarray(w), config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
                                   False)
-        n_valid = int(w.sum())
-        vf_steps = config.vf_epochs * max(1, -(-n_valid // config.vf_batch))
-        vf_steps = 1 << max(0, (vf_steps - 1).bit_length())  # a power of 2: few compiled variants
-        vf_loss = float("nan")
-        if config.vf_epochs > 0 and n_valid > 0:
-            fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, jnp.asarray(ret.reshape(-1)),
-                                                  jnp.asarray(w), k_vf, vf_steps, config.vf_batch, config.vf_lr)
-            if bool(all_finite(fitted)) and np.isfinite(float(after)):
-                value, vf_loss = fitted, float(after)
-                state = state._replace(vf_opt=vf_opt)
-            else:
-                events.append("trpo:nonfinite_value_fit")
-        metrics["value_loss"] = vf_loss
+    # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
+    n_valid = int(w.sum())
+    vf_steps = config.vf_epochs * max(1, -(-n_valid // config.vf_batch))
+    vf_steps = 1 << max(0, (vf_steps - 1).bit_length())  # a power of 2: few compiled variants
+    vf_loss = float("nan")
+    if config.vf_epochs > 0 and n_valid > 0:
+        fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, jnp.asarray(ret.reshape(-1)),
+                                              jnp.asarray(w), k_vf, vf_steps, config.vf_batch, config.vf_lr)
+        if bool(all_finite(fitted)) and np.isfinite(float(after)):
+            value, vf_loss = fitted, float(after)
+            state = state._replace(vf_opt=vf_opt)
+        else:
+            events.append("trpo:nonfinite_value_fit")
+    metrics["value_loss"] = vf_loss
 
     stats = {k: float(v) for k, v in stats.items()}
     if not stats.pop("finite") or not bool(all_finite(new)):

@@ -1,0 +1,121 @@
+"""`trpo` end to end: vine branches, learning on InvertedPendulum, resume, eval, bad input."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from policysearch import tasks
+from policysearch.algos import trpo
+from policysearch.config import EvalConfig, TRPOConfig
+from policysearch.run import TrainConfig, evaluate, metric_columns_equal, read_metrics, train
+from policysearch.sampler import LockstepSampler, unit_noise
+
+PENDULUM = "gym:InvertedPendulum-v5"
+VINE = dict(rollouts="vine", samples=4, vine_states=128, vine_actions=2, vine_horizon=10)
+
+
+@pytest.mark.parametrize("name", [PENDULUM, "swimmer"])
+def test_a_branch_with_the_trunks_action_and_noise_reproduces_the_trunk(name):
+    """The vine's branch from a saved state, given the trunk's action there and the trunk's
+    noise after it, retraces the trunk exactly."""
+    task = tasks.make(name)
+    config = TRPOConfig(**VINE, init_log_std=-3.0)  # small noise: the pendulum stays up for a while
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    net = trpo.GaussianPolicy(config, state.policy, task)
+    conds = task.train_conditions[:1]
+    T, H, t = task.T, 8, 3
+    # two identical trunks, so that the network sees batches of the branches' shape (XLA's
+    # results may differ in the last bit between batch shapes)
+    noise = np.repeat(unit_noise(jax.random.PRNGKey(1), (1, 1, T, task.dU)), 2, axis=1)
+    trunk = LockstepSampler().sample(task, net, conds, 2, None, record=True, noise=noise)
+    assert trunk.valid[0, 0, : t + H].all(), "the trunk must run past the branch"
+    branch = LockstepSampler().sample(task, trpo._Branch(net, trunk.U[:, :, t]), conds, 2, None,
+                                      start=trunk.physics[:, :, t], horizon=H, noise=noise[:, :, t:t + H])
+    for k in range(2):
+        np.testing.assert_array_equal(branch.X[0, k], trunk.X[0, 0, t:t + H])
+        np.testing.assert_array_equal(branch.U[0, k], trunk.U[0, 0, t:t + H])
+
+
+def test_vine_batch_shares_noise_across_a_states_branches_and_counts_branch_steps():
+    task = tasks.make(PENDULUM)
+    config = TRPOConfig(**{**VINE, "vine_states": 6, "vine_actions": 3, "vine_horizon": 5})
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    batch = trpo.collect(config, task, state, LockstepSampler(), jax.random.PRNGKey(3))
+    assert batch.actions.shape == (6, 3, task.dU) and batch.q.shape == (6, 3)
+    assert batch.obs.shape == (6, task.dO) and batch.end_obs.shape == (6, 3, task.dO)
+    assert 0 < batch.branch_steps <= 6 * 3 * 5
+    # distinct first actions per state (drawn from the policy), and every Q finite here
+    assert np.all(np.abs(np.diff(batch.actions[..., 0], axis=1)) > 0)
+    assert np.all(np.isfinite(batch.q))
+    new, metrics = trpo.step(config, task, state, batch)
+    assert metrics["branch_steps"] == batch.branch_steps
+    assert int(new.env_steps) == int(batch.trunks.valid.sum()) + batch.branch_steps
+    assert 0 <= metrics["kl"] <= config.max_kl
+
+
+def _run(tmp_path, name, iterations, **overrides):
+    cfg = TrainConfig(task=PENDULUM, algo="trpo", iterations=iterations, seed=0, out=tmp_path / name,
+                      algo_config=TRPOConfig(**overrides))
+    train(cfg)
+    return cfg, read_metrics(cfg.out / "metrics.csv")
+
+
+def test_single_path_balances_the_pendulum_within_50k_steps(tmp_path):
+    """Issue 10's target for single path (measured: 924 at 15.8k steps, 14 iterations)."""
+    _, rows = _run(tmp_path, "single", 16)
+    hit = [r for r in rows if float(r["return_mean"]) >= 900]
+    assert hit, [r["return_mean"] for r in rows]
+    assert int(hit[0]["env_steps"]) <= 50_000
+    assert all(float(r["kl"]) <= 0.01 + 1e-12 for r in rows)
+    assert all(r["line_search_ok"] in ("1", "1.0") for r in rows[:5])
+
+
+@pytest.mark.slow
+def test_vine_balances_the_pendulum_within_100k_steps_including_branches(tmp_path):
+    """Issue 10's target for the vine, branches counted (measured: 1000 at 73k steps)."""
+    _, rows = _run(tmp_path, "vine", 40, **VINE)
+    hit = [r for r in rows if float(r["return_mean"]) >= 900]
+    assert hit, [r["return_mean"] for r in rows]
+    assert int(hit[0]["env_steps"]) <= 100_000
+    assert all(int(r["branch_steps"]) > 0 for r in rows)
+
+
+def test_resume_continues_exactly_and_eval_reproduces_the_mean_action(tmp_path):
+    cfg, straight = _run(tmp_path, "a", 3, samples=2, vf_epochs=2)
+    _run(tmp_path, "b", 2, samples=2, vf_epochs=2)
+    resumed_cfg = TrainConfig(task=PENDULUM, algo="trpo", iterations=3, seed=0, out=tmp_path / "b",
+                              algo_config=TRPOConfig(samples=2, vf_epochs=2))
+    train(resumed_cfg)
+    assert metric_columns_equal(read_metrics(resumed_cfg.out / "metrics.csv"), straight)
+    result = evaluate(EvalConfig(run=cfg.out, conditions="train", episodes=1))
+    assert result["policy"] == "network"
+    assert result["train_metric"] == pytest.approx(float(straight[-1]["policy/train_metric"]))
+
+
+def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters():
+    task = tasks.make(PENDULUM)
+    config = TRPOConfig(samples=2, vf_epochs=1)
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    batch = trpo.collect(config, task, state, LockstepSampler(), jax.random.PRNGKey(1))
+    rewards = batch.rewards.copy()
+    rewards[0, 0, 1] = np.nan
+    new, metrics = trpo.step(config, task, state, batch._replace(rewards=rewards))
+    assert "trpo:nonfinite_step" in metrics["events"] and "trpo:nonfinite_value_fit" in metrics["events"]
+    assert metrics["line_search_ok"] == 0.0
+    obs = np.asarray(batch.X[0, 0, :5])
+    old = trpo.GaussianPolicy(config, state.policy, task).mean(obs)
+    np.testing.assert_allclose(trpo.GaussianPolicy(config, new.policy, task).mean(obs), old, atol=1e-9)
+    assert int(new.iteration) == 1
+
+
+def test_a_vine_longer_than_the_horizon_is_refused_in_one_line():
+    task = tasks.make("reacher2d")
+    bad = TRPOConfig(rollouts="vine", vine_horizon=task.T)
+    with pytest.raises(ValueError, match=r"trpo.vine_horizon=.*horizon.*must be <= "):
+        trpo.init(bad, task, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="trpo.rollouts='tree' is not valid; allowed: single, vine"):
+        TRPOConfig(rollouts="tree")
+    with pytest.raises(ValueError, match="trpo.vine_actions"):
+        dataclasses.replace(TRPOConfig(), vine_actions=1)
