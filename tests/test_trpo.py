@@ -8,8 +8,8 @@ import pytest
 
 from policysearch import tasks
 from policysearch.algos import trpo
-from policysearch.config import EvalConfig, TRPOConfig
-from policysearch.run import TrainConfig, evaluate, metric_columns_equal, read_metrics, train
+from policysearch.config import EvalConfig, RenderConfig, TRPOConfig
+from policysearch.run import TrainConfig, evaluate, metric_columns_equal, read_metrics, render, train
 from policysearch.sampler import LockstepSampler, unit_noise
 
 PENDULUM = "gym:InvertedPendulum-v5"
@@ -92,6 +92,9 @@ def test_resume_continues_exactly_and_eval_reproduces_the_mean_action(tmp_path):
     result = evaluate(EvalConfig(run=cfg.out, conditions="train", episodes=1))
     assert result["policy"] == "network"
     assert result["train_metric"] == pytest.approx(float(straight[-1]["policy/train_metric"]))
+    # render follows the Gymnasium body with its own camera
+    gif = render(RenderConfig(out=tmp_path / "p.gif", run=cfg.out, width=64, height=48))
+    assert gif.stat().st_size > 0
 
 
 def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters():

@@ -262,9 +262,9 @@ class TRPOConfig:
     vf_batch: int = 128  # ... its minibatch size
     vf_lr: float = 1e-3  # ... its learning rate
     normalize_obs: bool = True  # whiten observations with the statistics of every batch so far
-    vine_states: int = 32  # vine: states in the rollout set per iteration
-    vine_actions: int = 4  # vine: K actions tried at each, one branch each (common random numbers)
-    vine_horizon: int = 50  # vine: steps of a branch (at most the task's T)
+    vine_states: int = 128  # vine: states in the rollout set per iteration (measured: docs/design.md, "trpo")
+    vine_actions: int = 2  # vine: K actions tried at each, one branch each (common random numbers)
+    vine_horizon: int = 10  # vine: steps of a branch, then the value function (at most the task's T - 1)
     eval_rollouts: int = 1  # mean-action rollouts per training condition in `evaluate` (0: none)
 
     def __post_init__(self):

@@ -75,22 +75,37 @@ def frames(
     if traj.physics is None:
         raise ValueError("trajectories carry no physics states; sample them with record=True")
     spec = RECORD_SPEC
+    gym = hasattr(task, "reset_env")  # a Gymnasium task: one model, no goals, a camera that follows the body
     tiles = []
     for m, cond in enumerate(conditions):
-        model = task.model(cond)
+        model = task.model if gym else task.model(cond)
         data = mujoco.MjData(model)
-        task.reset(model, data, cond)
+        if not gym:
+            task.reset(model, data, cond)
         renderer = _renderer(model, height, width)
+        camera = _tracking_camera(model) if gym else task.camera
         seq = []
         for t in range(traj.physics.shape[2]):
             mujoco.mj_setState(model, data, traj.physics[m, sample, t], spec)
-            task.apply_goal(model, data, cond)
+            if not gym:
+                task.apply_goal(model, data, cond)
             mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera=task.camera)
+            renderer.update_scene(data, camera=camera)
             seq.append(renderer.render().copy())
         renderer.close()
         tiles.append(np.stack(seq))
     return np.concatenate(tiles, axis=2)
+
+
+def _tracking_camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
+    """A camera that follows the model's first body from the side, at a distance from its size."""
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    cam.trackbodyid = 1 if model.nbody > 1 else 0
+    cam.distance = 1.5 * float(model.stat.extent)
+    cam.elevation = -15.0
+    cam.azimuth = 90.0
+    return cam
 
 
 def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
