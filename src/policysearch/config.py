@@ -242,7 +242,7 @@ class GPSConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TRPOConfig:
-    """`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 5)
+    """`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 4)
     with a Gaussian MLP policy, single-path rollouts with a learned value function and GAE,
     or the paper's vine: branch rollouts of K actions from a rollout set of saved states."""
 

@@ -1,5 +1,5 @@
 """Trust-region policy optimization's numerics (Schulman et al. 2015, the paper's sec. 5-6;
-docs/maths.md sec. 5). Pure functions on arrays; the algorithm around them is
+docs/maths.md sec. 4). Pure functions on arrays; the algorithm around them is
 `policysearch.algos.trpo`.
 
 - `gaussian_logp`, `gaussian_kl`, `gaussian_entropy`: a diagonal Gaussian policy

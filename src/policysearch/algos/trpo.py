@@ -1,4 +1,4 @@
-"""`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 5).
+"""`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 4).
 
 A Gaussian MLP policy pi_theta(u | o) = N(mu_theta(o), diag(exp(log_std))^2) with a
 state-independent log std, improved each iteration by
