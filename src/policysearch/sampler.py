@@ -313,6 +313,11 @@ class LockstepSampler:
             valid[:, :, k] = alive
             if record:
                 read_physics(k)
+            if not alive.any():  # every rollout has stopped: hold the states, no more policy calls
+                X[:, :, k + 1:] = X[:, :, k:k + 1]
+                if record:
+                    physics[:, :, k + 1:] = physics[:, :, k:k + 1]
+                break
             u = policy(start_t + k, X[:, :, k], noise[:, :, k])
             if k == 0 and np.shape(u) != (M, n, dU):
                 raise ValueError(f"the policy returned actions of shape {np.shape(u)}; {task.id} with {M} conditions "

@@ -112,7 +112,9 @@ class GaussianPolicy:
         self._std = np.asarray(params.std) * noise_scale
 
     def mean(self, x):
-        return np.asarray(_mean(self._net, self._params, jnp.asarray(self._observe(x))))
+        # NumPy in, NumPy out: the jitted call converts its arguments itself, faster than an
+        # explicit device_put per step (docs/benchmarks.md, trpo sampling)
+        return np.asarray(_mean(self._net, self._params, self._observe(x)))
 
     def __call__(self, t, x, noise):
         return self.mean(x) + self._std * noise
