@@ -52,7 +52,7 @@ def sampler_rate(env_id: str, steps: int, envs: int, threads: int) -> float:
     while done < steps:
         batch = trpo.collect(config, task, state._replace(iteration=state.iteration + k), sampler,
                              jax.random.PRNGKey(2 + k))
-        done += int(batch.valid.sum())
+        done += int(batch.trunks.valid.sum())
         k += 1
     return done / (time.perf_counter() - t0)
 

@@ -63,8 +63,8 @@ def _run(tmp_path, name, iterations, **overrides):
 
 
 def test_single_path_balances_the_pendulum_within_50k_steps(tmp_path):
-    """Issue 10's target for single path (measured: 924 at 15.8k steps, 14 iterations)."""
-    _, rows = _run(tmp_path, "single", 16)
+    """Issue 10's target for single path (measured: 1000 at 32.7k steps, iteration 34)."""
+    _, rows = _run(tmp_path, "single", 40)
     hit = [r for r in rows if float(r["return_mean"]) >= 900]
     assert hit, [r["return_mean"] for r in rows]
     assert int(hit[0]["env_steps"]) <= 50_000
@@ -102,12 +102,12 @@ def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters()
     config = TRPOConfig(samples=2, vf_epochs=1)
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     batch = trpo.collect(config, task, state, LockstepSampler(), jax.random.PRNGKey(1))
-    rewards = batch.rewards.copy()
+    rewards = batch.trunks.rewards.copy()
     rewards[0, 0, 1] = np.nan
-    new, metrics = trpo.step(config, task, state, batch._replace(rewards=rewards))
+    new, metrics = trpo.step(config, task, state, batch._replace(trunks=batch.trunks._replace(rewards=rewards)))
     assert "trpo:nonfinite_step" in metrics["events"] and "trpo:nonfinite_value_fit" in metrics["events"]
     assert metrics["line_search_ok"] == 0.0
-    obs = np.asarray(batch.X[0, 0, :5])
+    obs = np.asarray(batch.trunks.X[0, 0, :5])
     old = trpo.GaussianPolicy(config, state.policy, task).mean(obs)
     np.testing.assert_allclose(trpo.GaussianPolicy(config, new.policy, task).mean(obs), old, atol=1e-9)
     assert int(new.iteration) == 1

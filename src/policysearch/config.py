@@ -247,7 +247,8 @@ class TRPOConfig:
     or the paper's vine: branch rollouts of K actions from a rollout set of saved states."""
 
     rollouts: Literal["single", "vine"] = "single"
-    samples: int = 8  # trajectories of the policy per iteration (vine: the trunks the rollout set is drawn from)
+    samples: int = 8  # trajectories sampled together (in lockstep); vine: the trunks the rollout set is drawn from
+    min_steps: int = 0  # more rounds of `samples` trajectories until the iteration holds this many steps (0: one round)
     width: int = 64  # hidden units per layer, policy and value function
     depth: int = 2  # hidden layers
     activation: Literal["softplus", "relu", "tanh"] = "tanh"
@@ -271,6 +272,7 @@ class TRPOConfig:
         _check_types("trpo.", self)
         _check("trpo.", self, [
             ("samples", 1 <= self.samples <= 4096, "in [1, 4096]"),
+            ("min_steps", 0 <= self.min_steps <= 10_000_000, "in [0, 10000000]"),
             ("width", self.width >= 1, ">= 1"),
             ("depth", self.depth >= 0, ">= 0"),
             ("max_kl", self.max_kl > 0, "> 0"),

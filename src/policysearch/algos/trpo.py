@@ -69,8 +69,16 @@ class State(NamedTuple):
     obs_var: jax.Array  # [dO]
 
 
+class Batch(NamedTuple):
+    """Single path: the iteration's trajectories (rows: one rollout each) and their conditions."""
+
+    trunks: Trajectories
+    conds: tuple
+
+
 class VineBatch(NamedTuple):
     trunks: Trajectories
+    conds: tuple  # the trunks' conditions
     obs: np.ndarray  # [S, dO] the rollout set's observations
     actions: np.ndarray  # [S, K, dU] the actions tried at each
     q: np.ndarray  # [S, K] the branches' discounted returns over their H steps (nan: diverged)
@@ -134,24 +142,46 @@ def eval_policy(config: Config, state: State, task, noise: bool = False) -> Gaus
 # ----------------------------------------------------------------------------- collection
 
 
-def _conditions(config: Config, task, iteration: int, count: int) -> list:
-    """count initial conditions for an iteration: fresh reset seeds for Gymnasium tasks, the
-    training conditions in turn for the task suite."""
+def _conditions(task, first: int, count: int) -> list:
+    """count initial conditions numbered from first: reset seeds for Gymnasium tasks (a fresh
+    one for every trajectory of the run), the training conditions in turn for the task suite."""
     if hasattr(task, "reset_env"):  # a Gymnasium task: its conditions are reset seeds
-        return [task.condition(iteration * count + j) for j in range(count)]
+        return [task.condition(first + j) for j in range(count)]
     conds = task.train_conditions
-    return [conds[j % len(conds)] for j in range(count)]
+    return [conds[(first + j) % len(conds)] for j in range(count)]
+
+
+def _concat(parts: list[Trajectories]) -> Trajectories:
+    """Trajectories stacked along the condition axis (every part with n = 1)."""
+    if len(parts) == 1:
+        return parts[0]
+    cat = lambda name: None if getattr(parts[0], name) is None else np.concatenate(  # noqa: E731
+        [getattr(p, name) for p in parts])
+    return Trajectories(*(cat(f) for f in Trajectories._fields))
+
+
+def _trajectories(config: Config, task, state: State, sampler: Sampler, key, record: bool):
+    """`samples` trajectories at a time until they hold `min_steps` valid steps (at least one
+    round). Returns (trajectories [B, 1, T, ...], their conditions)."""
+    parts, conds, steps, r = [], [], 0, 0
+    first = int(state.samples)  # trajectories so far: every one gets its own reset seed
+    while r == 0 or steps < config.min_steps:
+        c = _conditions(task, first + r * config.samples, config.samples)
+        traj = sampler.sample(task, policy(config, state, task), c, 1, jax.random.fold_in(key, r), record=record)
+        parts.append(traj)
+        conds += c
+        steps += int(traj.valid.sum())
+        r += 1
+    return _concat(parts), tuple(conds)
 
 
 def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array):
-    """Single path: `samples` trajectories (one per condition row). Vine: the trunks, the
-    rollout set and its branch rollouts, all branches in one batch."""
-    it = int(state.iteration)
-    conds = _conditions(config, task, it, config.samples)
+    """Single path: trajectories of the policy, `samples` at a time, until `min_steps`. Vine:
+    the trunks (the same), the rollout set and its branch rollouts, all branches in one batch."""
     k_trunk, k_set, k_act, k_branch = jax.random.split(key, 4)
     if config.rollouts == "single":
-        return sampler.sample(task, policy(config, state, task), conds, 1, k_trunk)
-    trunks = sampler.sample(task, policy(config, state, task), conds, 1, k_trunk, record=True)
+        return Batch(*_trajectories(config, task, state, sampler, k_trunk, record=False))
+    trunks, conds = _trajectories(config, task, state, sampler, k_trunk, record=True)
     S, K, H = config.vine_states, config.vine_actions, config.vine_horizon
     # the rollout set: valid steps from which a branch of H steps fits in the horizon
     usable = trunks.valid[:, 0].copy() & ~trunks.diverged[:, :1]
@@ -179,8 +209,8 @@ def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array
     last = np.maximum(branch.valid.sum(-1) - 1, 0)  # [S, K] index of each branch's last valid step
     end_x = np.take_along_axis(branch.X, last[..., None, None], axis=2)[:, :, 0]
     end_alive = branch.valid[..., -1] & ~branch.done & ~branch.diverged
-    return VineBatch(trunks, np.asarray(observe(jnp.asarray(X0))), first, q, np.asarray(observe(jnp.asarray(end_x))),
-                     end_alive, int(branch.valid.sum()))
+    return VineBatch(trunks, conds, np.asarray(observe(jnp.asarray(X0))), first, q,
+                     np.asarray(observe(jnp.asarray(end_x))), end_alive, int(branch.valid.sum()))
 
 
 class _Branch:
@@ -324,9 +354,8 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     net = config.network()
     observe = _observe(task)
     vine = config.rollouts == "vine"
-    traj = batch.trunks if vine else batch
+    traj, conds = batch.trunks, list(batch.conds)
     M = traj.X.shape[0]
-    conds = _conditions(config, task, int(state.iteration), M)
     keep = ~traj.diverged[:, 0]  # [B]: diverged rollouts are dropped
     valid = traj.valid[:, 0] & keep[:, None]  # [B, H]
     obs = np.asarray(observe(jnp.asarray(traj.X[:, 0])))  # [B, H, dO]
@@ -344,13 +373,23 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     key, k_vf = jax.random.split(state.key)
     metrics: dict = {}
     B, H = valid.shape
-    flat_obs = jnp.asarray(obs.reshape(B * H, -1))
+    # the valid steps, flattened and padded with weight 0 to a power of two (few compiled shapes)
+    rows, cols = np.nonzero(valid)
+    n_valid = rows.size
+    size = 1 << max(0, (max(n_valid, 1) - 1).bit_length())
+    pad = lambda a: np.concatenate([a, np.zeros((size - a.shape[0],) + a.shape[1:], a.dtype)])  # noqa: E731
+    flat_obs = jnp.asarray(pad(obs[rows, cols]))
+    flat_act = jnp.asarray(pad(traj.U[rows, 0, cols]))
+    w = pad(np.ones(n_valid))
     terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
-    v = np.asarray(_values(net, value, flat_obs)).reshape(B, H)
-    adv, ret = trpo.gae(jnp.asarray(rewards), jnp.asarray(v), jnp.asarray(valid), jnp.asarray(terminated),
-                        config.gamma, config.gae_lambda)
-    adv, ret = np.asarray(adv), np.asarray(ret)
-    w = valid.reshape(-1).astype(float)
+    v = np.zeros((B, H))
+    v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:n_valid]
+    Bp = 1 << max(0, (B - 1).bit_length())  # rows padded too, for GAE's compiled scan
+    grow = lambda a: np.concatenate([a, np.zeros((Bp - B,) + a.shape[1:], a.dtype)])  # noqa: E731
+    adv, ret = trpo.gae(jnp.asarray(grow(rewards)), jnp.asarray(grow(v)), jnp.asarray(grow(valid)),
+                        jnp.asarray(grow(terminated)), config.gamma, config.gae_lambda)
+    adv, ret = np.asarray(adv)[:B], np.asarray(ret)[:B]
+    flat_ret = jnp.asarray(pad(ret[rows, cols]))
     if vine:
         # Q of each branch: its H rewards, then the value function at its last state (0 after a
         # termination), so that a branch sees past its own horizon.
@@ -365,22 +404,18 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
                                   config.backtracks, True)
         metrics["branch_steps"] = int(batch.branch_steps)
     else:
-        a = adv.reshape(-1)
-        if w.sum() > 1:
-            mu = np.sum(w * a) / w.sum()
-            sd = np.sqrt(np.sum(w * (a - mu) ** 2) / w.sum())
-            a = np.where(w > 0, (a - mu) / max(sd, 1e-8), 0.0)
-        new, stats = _policy_step(net, params, flat_obs, jnp.asarray(traj.U[:, 0].reshape(B * H, -1)), jnp.asarray(a),
-                                  jnp.asarray(w), config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
-                                  False)
+        a = adv[rows, cols]
+        if n_valid > 1:
+            a = (a - a.mean()) / max(float(a.std()), 1e-8)
+        new, stats = _policy_step(net, params, flat_obs, flat_act, jnp.asarray(pad(a)), jnp.asarray(w),
+                                  config.max_kl, config.cg_iters, config.cg_damping, config.backtracks, False)
     # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
-    n_valid = int(w.sum())
     vf_steps = config.vf_epochs * max(1, -(-n_valid // config.vf_batch))
     vf_steps = 1 << max(0, (vf_steps - 1).bit_length())  # a power of 2: few compiled variants
     vf_loss = float("nan")
     if config.vf_epochs > 0 and n_valid > 0:
-        fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, jnp.asarray(ret.reshape(-1)),
-                                              jnp.asarray(w), k_vf, vf_steps, config.vf_batch, config.vf_lr)
+        fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, flat_ret, jnp.asarray(w), k_vf,
+                                              vf_steps, config.vf_batch, config.vf_lr)
         if bool(all_finite(fitted)) and np.isfinite(float(after)):
             value, vf_loss = fitted, float(after)
             state = state._replace(vf_opt=vf_opt)
@@ -451,7 +486,7 @@ def curves(config: Config, task) -> list[Curve]:
 def memory_bytes(config: Config, task) -> int:
     """An iteration's arrays: the trajectories (and branches) with their physics states."""
     per_step = 8 * (2 * task.dX + 2 * task.dU + 64)
-    steps = config.samples * task.T
+    steps = config.samples * task.T + config.min_steps
     if config.rollouts == "vine":
         steps += config.vine_states * config.vine_actions * config.vine_horizon
     return int(steps * per_step * 4)
