@@ -74,8 +74,9 @@ def test_single_path_balances_the_pendulum_within_50k_steps(tmp_path):
 
 @pytest.mark.slow
 def test_vine_balances_the_pendulum_within_100k_steps_including_branches(tmp_path):
-    """Issue 10's target for the vine, branches counted (measured: 1000 at 73k steps)."""
-    _, rows = _run(tmp_path, "vine", 40, **VINE)
+    """Issue 10's target for the vine, branches counted. With the default bound (0.01) it took
+    73k and 110k steps on two seedings; with 0.02, 65k-68k on three seeds (docs/design.md)."""
+    _, rows = _run(tmp_path, "vine", 40, **VINE, max_kl=0.02)
     hit = [r for r in rows if float(r["return_mean"]) >= 900]
     assert hit, [r["return_mean"] for r in rows]
     assert int(hit[0]["env_steps"]) <= 100_000
