@@ -763,6 +763,9 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
         parts += [f"## {title}", "", markdown_table(header, rows), ""]
     parts += ["## Where the time goes", ""] + [f"- {line}" for line in notes] + [""]
     parts += task_targets_section()
+    import trpo_sampling
+
+    parts += trpo_sampling.markdown_section()
     with open(path, "w") as f:
         f.write("\n".join(parts))
 

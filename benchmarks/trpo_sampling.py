@@ -57,21 +57,41 @@ def sampler_rate(env_id: str, steps: int, envs: int, threads: int) -> float:
     return done / (time.perf_counter() - t0)
 
 
+def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8) -> tuple[str, list[tuple[str, str, str]]]:
+    """(title, rows of (what, steps/s, share of the floor))."""
+    rate0, fs = floor(env_id, steps)
+    rows = [("raw mj_step floor (one MjData, no policy)", f"{rate0:,.0f}", "100%")]
+    for threads in (1, 2):
+        r = sampler_rate(env_id, steps, envs, threads)
+        rows.append((f"trpo collect: {envs} envs in lockstep, batched policy, {threads} thread(s)", f"{r:,.0f}",
+                     f"{100 * r / rate0:.0f}%"))
+    return f"{env_id}, frame_skip {fs}: environment steps per second (a fresh policy)", rows
+
+
+def markdown_section() -> list[str]:
+    """The measurement as a section of docs/benchmarks.md, with the issue's target."""
+    title, rows = measure()
+    share = int(rows[1][2].rstrip("%"))
+    return [f"## trpo sampling: {title}", "",
+            "`benchmarks/trpo_sampling.py`. Target: at least 60% of the floor at frame_skip 4 for Hopper: "
+            f"**{'met' if share >= 60 else 'not met'}** ({share}% on 1 thread). Gymnasium's own Python `step` "
+            "(observation, health check, reward) costs about as much as the physics, so the floor is out of "
+            "reach while the sampler goes through it.", "",
+            "| what | steps/s | of the floor |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--envs", type=int, default=8)
     args = p.parse_args()
-    rate0, fs = floor(args.env, args.steps)
-    table = Table(title=f"{args.env}, frame_skip {fs}: environment steps per second")
+    title, rows = measure(args.env, args.steps, args.envs)
+    table = Table(title=title)
     for col in ("what", "steps/s", "of the floor"):
         table.add_column(col, justify="right" if col != "what" else "left")
-    table.add_row("raw mj_step floor (one MjData, no policy)", f"{rate0:,.0f}", "100%")
-    for threads in (1, 2):
-        r = sampler_rate(args.env, args.steps, args.envs, threads)
-        table.add_row(f"trpo collect: {args.envs} envs in lockstep, batched policy, {threads} thread(s)", f"{r:,.0f}",
-                      f"{100 * r / rate0:.0f}%")
+    for row in rows:
+        table.add_row(*row)
     Console().print(table)
 
 

@@ -84,10 +84,10 @@ def test_vine_balances_the_pendulum_within_100k_steps_including_branches(tmp_pat
 
 
 def test_resume_continues_exactly_and_eval_reproduces_the_mean_action(tmp_path):
-    cfg, straight = _run(tmp_path, "a", 3, samples=2, vf_epochs=2)
-    _run(tmp_path, "b", 2, samples=2, vf_epochs=2)
+    cfg, straight = _run(tmp_path, "a", 3, samples=2, vf_epochs=2, eval_every=1)
+    _run(tmp_path, "b", 2, samples=2, vf_epochs=2, eval_every=1)
     resumed_cfg = TrainConfig(task=PENDULUM, algo="trpo", iterations=3, seed=0, out=tmp_path / "b",
-                              algo_config=TRPOConfig(samples=2, vf_epochs=2))
+                              algo_config=TRPOConfig(samples=2, vf_epochs=2, eval_every=1))
     train(resumed_cfg)
     assert metric_columns_equal(read_metrics(resumed_cfg.out / "metrics.csv"), straight)
     result = evaluate(EvalConfig(run=cfg.out, conditions="train", episodes=1))

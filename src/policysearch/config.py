@@ -266,7 +266,8 @@ class TRPOConfig:
     vine_states: int = 128  # vine: states in the rollout set per iteration (measured: docs/design.md, "trpo")
     vine_actions: int = 2  # vine: K actions tried at each, one branch each (common random numbers)
     vine_horizon: int = 10  # vine: steps of a branch, then the value function (at most the task's T - 1)
-    eval_rollouts: int = 1  # mean-action rollouts per training condition in `evaluate` (0: none)
+    eval_rollouts: int = 1  # mean-action rollouts per condition in `evaluate` (0: none)
+    eval_every: int = 10  # evaluate at iteration 1 and every eval_every-th (it costs as much as sampling)
 
     def __post_init__(self):
         _check_types("trpo.", self)
@@ -288,6 +289,7 @@ class TRPOConfig:
             ("vine_actions", self.vine_actions >= 2, ">= 2 (the surrogate compares actions at a state)"),
             ("vine_horizon", self.vine_horizon >= 1, ">= 1"),
             ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
+            ("eval_every", self.eval_every >= 1, ">= 1"),
         ])
         _choice("trpo.", self, "activation", ACTIVATION_NAMES)
         _choice("trpo.", self, "rollouts", ("single", "vine"))

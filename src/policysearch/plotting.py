@@ -59,12 +59,16 @@ def _figure(rows, title, curves, x, x_label) -> bytes | None:
         for c in (c for c in present if c.panel == panel):
             ys = _floats(rows, c.column)
             values += [y for y in ys if y == y]
+            # a column measured only every few iterations (nan in between) is drawn as a line
+            # through its measurements
+            pts = [(a, b) for a, b in zip(xs, ys) if b == b]
+            cx, ys = ([a for a, _ in pts], [b for _, b in pts]) if pts else (xs, ys)
             style = dict(STYLES.get(c.style, STYLES["main"]))
             if c.style == "main":
                 mains += 1
                 if mains == 1:  # a panel's first main curve is black; the others take the colour cycle
                     style["color"] = "k"
-            ax.plot(xs, ys, label=c.label, **style)
+            ax.plot(cx, ys, label=c.label, **style)
         ax.set_xlabel(x_label)
         ax.set_ylabel(panel)
         if values and min(values) > 0:

@@ -330,7 +330,7 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
         raise Interrupted(interrupt_message()) from None
 
     plot_learning_curve(rows, out / "learning_curve.png", title=f"{task.id} / {cfg.algo}",
-                        curves=algo.curves(algo_cfg, task))
+                        curves=algo.curves(algo_cfg, task), x=algo.x_axis[0], x_label=algo.x_axis[1])
     num_conditions = sum(1 for c in columns if c.startswith("cond") and c.endswith("/metric"))
     console.print(_summary_table(rows, headline, num_conditions, task.metric_name, width=console.width))
     console.print(f"wrote {metrics_path}, {out / 'learning_curve.png'}, {out / 'config.json'}")

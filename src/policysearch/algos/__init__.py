@@ -29,6 +29,7 @@ An algorithm is a module that defines
   measures; default: `policy`; with noise=False the mean action, and a policy whose noise
   comes from the sampler gets zero noise); `EVAL_SPLITS`, the condition splits that policy
   acts on (default: ("train",), as one controller per training condition);
+- optionally `X_AXIS = (column, label)`: the learning curve's x axis (default: samples);
 - optionally `memory_bytes(config, task) -> int`: an estimate of an iteration's peak memory
   from the sizes alone, which the runner compares with the memory available before it
   allocates anything (a run that cannot fit is refused with the estimate in the message).
@@ -132,6 +133,8 @@ class Algorithm:
         self._eval_policy: Callable[..., Any] = getattr(module, "eval_policy", module.policy)
         self.eval_splits: tuple[str, ...] = tuple(getattr(module, "EVAL_SPLITS", ("train",)))
         self.memory_bytes: Callable[..., int] | None = getattr(module, "memory_bytes", None)
+        # the learning curve's x axis: (metrics column, label)
+        self.x_axis: tuple[str, str] = tuple(getattr(module, "X_AXIS", ("samples", "samples (rollouts)")))
 
     def eval_policy(self, config, state, task, noise: bool = False):
         """The policy `render` shows and `eval` measures (its mean action unless noise)."""

@@ -46,6 +46,7 @@ from policysearch.errors import InputError
 from policysearch.sampler import Sampler, Trajectories, episode_metric, unit_noise
 
 NEEDS = ("reward", "model")
+X_AXIS = ("env_steps", "environment steps (branches included)")
 EVAL_SPLITS = ("train", "test")  # one policy for every condition
 STD_FLOOR = 1e-2  # the smallest whitening std of an observation coordinate
 
@@ -448,7 +449,8 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
 
 def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
     """The policy's mean action on the training and the test conditions: policy/{split}_metric."""
-    if config.eval_rollouts == 0:
+    it = int(state.iteration)  # iterations completed, this one included
+    if config.eval_rollouts == 0 or (it != 1 and it % config.eval_every):
         return {}
     out = {}
     key = jax.random.fold_in(jax.random.PRNGKey(7), int(state.iteration))
