@@ -123,3 +123,21 @@ def test_a_vine_longer_than_the_horizon_is_refused_in_one_line():
         TRPOConfig(rollouts="tree")
     with pytest.raises(ValueError, match="trpo.vine_actions"):
         dataclasses.replace(TRPOConfig(), vine_actions=1)
+
+
+def test_a_column_measured_every_few_iterations_is_plotted_through_its_points(tmp_path):
+    from policysearch.algos import Curve
+    from policysearch.plotting import _figure
+
+    rows = [{"env_steps": str(100 * i), "return_mean": str(i), **({"policy/train_metric": str(2 * i)} if i % 3 == 0
+                                                                   else {})} for i in range(1, 10)]
+    curves = [Curve("return_mean", "r", "a"), Curve("policy/train_metric", "m", "b")]
+    png = _figure(rows, "t", curves, "env_steps", "steps")
+    assert png is not None and png[:4] == b"\x89PNG"
+    config = TRPOConfig(eval_every=3)
+    state = trpo.init(config, tasks.make(PENDULUM), jax.random.PRNGKey(0))
+    sampler = LockstepSampler()
+    task = tasks.make(PENDULUM)
+    assert trpo.evaluate(config, task, state._replace(iteration=state.iteration + 2), sampler) == {}
+    assert "policy/train_metric" in trpo.evaluate(config, task, state._replace(iteration=state.iteration + 3), sampler)
+    assert "policy/test_metric" in trpo.evaluate(config, task, state._replace(iteration=state.iteration + 1), sampler)

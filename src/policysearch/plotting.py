@@ -59,10 +59,11 @@ def _figure(rows, title, curves, x, x_label) -> bytes | None:
         for c in (c for c in present if c.panel == panel):
             ys = _floats(rows, c.column)
             values += [y for y in ys if y == y]
-            # a column measured only every few iterations (nan in between) is drawn as a line
-            # through its measurements
-            pts = [(a, b) for a, b in zip(xs, ys) if b == b]
-            cx, ys = ([a for a, _ in pts], [b for _, b in pts]) if pts else (xs, ys)
+            # a column measured only every few iterations (absent in between) is drawn as a line
+            # through its measurements; a measured nan (e.g. every walker rollout fell) stays a gap
+            measured = [r.get(c.column, "") not in ("", None) for r in rows]
+            cx = [a for a, m in zip(xs, measured) if m]
+            ys = [b for b, m in zip(ys, measured) if m]
             style = dict(STYLES.get(c.style, STYLES["main"]))
             if c.style == "main":
                 mains += 1
