@@ -109,7 +109,7 @@ def main(argv=None) -> None:
         for t in args.tasks:
             for v in ("single", "vine"):
                 gif = img / f"trpo-{t}-{v}.gif"
-                render(RenderConfig(out=gif, run=args.runs / f"{t}-{v}-s{args.seeds[0]}", width=160, height=120),
+                render(RenderConfig(out=gif, run=args.runs / f"{t}-{v}-s{args.seeds[0]}", width=96, height=72),
                        console=Console(file=io.StringIO()))
                 lines.append(f"![{t} {v}](img/{gif.name}) {t}, {v}, seed {args.seeds[0]}, the mean action.")
         lines.append("")
