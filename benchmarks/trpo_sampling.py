@@ -17,7 +17,6 @@ import time
 
 import jax
 import mujoco
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
