@@ -23,7 +23,7 @@ def test_a_branch_with_the_trunks_action_and_noise_reproduces_the_trunk(name):
     task = tasks.make(name)
     config = TRPOConfig(**VINE, init_log_std=-3.0)  # small noise: the pendulum stays up for a while
     state = trpo.init(config, task, jax.random.PRNGKey(0))
-    net = trpo.GaussianPolicy(config, state.policy, task)
+    net = trpo.policy(config, state, task)
     conds = task.train_conditions[:1]
     T, H, t = task.T, 8, 3
     # two identical trunks, so that the network sees batches of the branches' shape (XLA's
@@ -109,8 +109,8 @@ def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters()
     assert "trpo:nonfinite_step" in metrics["events"] and "trpo:nonfinite_value_fit" in metrics["events"]
     assert metrics["line_search_ok"] == 0.0
     obs = np.asarray(batch.trunks.X[0, 0, :5])
-    old = trpo.GaussianPolicy(config, state.policy, task).mean(obs)
-    np.testing.assert_allclose(trpo.GaussianPolicy(config, new.policy, task).mean(obs), old, atol=1e-9)
+    old = trpo.policy(config, state, task).mean(obs)
+    np.testing.assert_allclose(trpo.policy(config, new, task).mean(obs), old, atol=1e-9)
     assert int(new.iteration) == 1
 
 

@@ -37,10 +37,11 @@ def _bind(cost: CostFn, goal: jax.Array | None) -> Callable[[jax.Array, jax.Arra
 
 
 @partial(jax.jit, static_argnums=0)
-def evaluate(cost: CostFn, X: jax.Array, U: jax.Array, goal: jax.Array | None = None) -> jax.Array:
+def evaluate(cost: CostFn, X: jax.Array, U: jax.Array, goal: jax.Array | None = None, t0=0) -> jax.Array:
     """Cost of every sample and time step. X: [N, T, dX], U: [N, T, dU], goal: [dG] or None
-    (then cost takes (x, u, t)) -> [N, T]."""
-    ts = jnp.arange(X.shape[1])
+    (then cost takes (x, u, t)), t0: the time index of the first step (a branch from step t0)
+    -> [N, T]."""
+    ts = t0 + jnp.arange(X.shape[1])
     per_t = jax.vmap(_bind(cost, goal), in_axes=(0, 0, 0))
     return jax.vmap(per_t, in_axes=(0, 0, None))(X, U, ts)
 

@@ -29,19 +29,29 @@ from policysearch.lingauss import LinearGaussian
 from policysearch.sampler import Sampler
 
 
+def observation_fn(task):
+    """x -> o: the task suite's `observation`, the identity for Gymnasium tasks (whose sampler
+    state is the observation)."""
+    return getattr(task, "observation", None) or (lambda x: x)
+
+
 class NetworkPolicy:
     """The network as a sampler policy: u = mu(o(x)) + noise_scale * sigma * noise, one
-    network for every condition."""
+    network for every condition (`guided` algorithms and `trpo`)."""
 
     kind = "network"  # what `eval` reports it measured
 
     def __init__(self, config: pol.PolicyConfig, params: pol.PolicyParams, task, noise_scale: float = 1.0):
-        self._config, self._params, self._task = config, params, task
+        self._config, self._params, self._observe = config, params, observation_fn(task)
         self._std = np.asarray(params.std) * noise_scale
 
+    def mean(self, x) -> np.ndarray:
+        """mu(o(x)) for states x [..., dX]. NumPy in and out: the jitted call converts its
+        arguments itself, faster than a device_put per step (docs/design.md, "trpo")."""
+        return np.asarray(_policy_mean(self._config, self._params, self._observe(x)))
+
     def __call__(self, t, x, noise):
-        obs = jnp.asarray(self._task.observation(x))
-        return np.asarray(_policy_mean(self._config, self._params, obs)) + self._std * noise
+        return self.mean(x) + self._std * noise
 
 
 _policy_mean = jax.jit(pol.mean, static_argnums=0)

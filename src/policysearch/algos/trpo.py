@@ -37,10 +37,11 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
+from policysearch import costs, trpo
 from policysearch import policy as pol
-from policysearch import trpo
 from policysearch.algos import AlgorithmError, Curve
 from policysearch.arrays import all_finite, nanmean
+from policysearch.guided import NetworkPolicy, observation_fn
 from policysearch.config import TRPOConfig as Config
 from policysearch.errors import InputError
 from policysearch.sampler import Sampler, Trajectories, episode_metric, unit_noise
@@ -88,11 +89,6 @@ class VineBatch(NamedTuple):
     branch_steps: int  # simulated steps of all branches
 
 
-def _observe(task):
-    """x -> o for the task suite (its observation), the identity for Gymnasium tasks (X is o)."""
-    return getattr(task, "observation", None) or (lambda x: x)
-
-
 def check(config: Config, task) -> None:
     """Settings that do not fit the task: one line (InputError)."""
     if config.rollouts == "vine" and config.vine_horizon > task.T - 1:
@@ -111,33 +107,13 @@ def init(config: Config, task, key: jax.Array) -> State:
                  jnp.asarray(0.0), jnp.zeros(task.dO), jnp.ones(task.dO))
 
 
-class GaussianPolicy:
-    """The network as a sampler policy: u = mu(o) + noise_scale * std * noise."""
-
-    kind = "network"
-
-    def __init__(self, config: Config, params: pol.PolicyParams, task, noise_scale: float = 1.0):
-        self._net, self._params, self._observe = config.network(), params, _observe(task)
-        self._std = np.asarray(params.std) * noise_scale
-
-    def mean(self, x):
-        # NumPy in, NumPy out: the jitted call converts its arguments itself, faster than an
-        # explicit device_put per step (docs/benchmarks.md, trpo sampling)
-        return np.asarray(_mean(self._net, self._params, self._observe(x)))
-
-    def __call__(self, t, x, noise):
-        return self.mean(x) + self._std * noise
+def policy(config: Config, state: State, task) -> NetworkPolicy:
+    """The sampler policy: the network's mean plus its noise."""
+    return NetworkPolicy(config.network(), state.policy, task)
 
 
-_mean = jax.jit(pol.mean, static_argnums=0)
-
-
-def policy(config: Config, state: State, task) -> GaussianPolicy:
-    return GaussianPolicy(config, state.policy, task)
-
-
-def eval_policy(config: Config, state: State, task, noise: bool = False) -> GaussianPolicy:
-    return GaussianPolicy(config, state.policy, task, noise_scale=1.0 if noise else 0.0)
+def eval_policy(config: Config, state: State, task, noise: bool = False) -> NetworkPolicy:
+    return NetworkPolicy(config.network(), state.policy, task, noise_scale=1.0 if noise else 0.0)
 
 
 # ----------------------------------------------------------------------------- collection
@@ -195,7 +171,7 @@ def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array
     pick = rng.integers(0, rows.size, S)
     rows, steps = rows[pick], steps[pick]
     X0 = trunks.X[rows, 0, steps]  # [S, dX]
-    net = GaussianPolicy(config, state.policy, task)
+    net = policy(config, state, task)
     first = net.mean(X0)[:, None] + np.asarray(state.policy.std) * unit_noise(k_act, (S, K, task.dU))
     noise = np.repeat(unit_noise(k_branch, (S, 1, H, task.dU)), K, axis=1)  # common random numbers
     noise[:, :, 0] = 0.0
@@ -206,7 +182,7 @@ def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array
     live = branch.valid & ~branch.diverged[..., None]
     q = np.sum(np.where(live, rewards, 0.0) * config.gamma ** np.arange(H), axis=-1)
     q = np.where(branch.diverged, np.nan, q)
-    observe = _observe(task)
+    observe = observation_fn(task)
     last = np.maximum(branch.valid.sum(-1) - 1, 0)  # [S, K] index of each branch's last valid step
     end_x = np.take_along_axis(branch.X, last[..., None, None], axis=2)[:, :, 0]
     end_alive = branch.valid[..., -1] & ~branch.done & ~branch.diverged
@@ -217,7 +193,7 @@ def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array
 class _Branch:
     """A branch rollout's policy: the given first actions [S, K, dU], then the network."""
 
-    def __init__(self, net: GaussianPolicy, first: np.ndarray):
+    def __init__(self, net: NetworkPolicy, first: np.ndarray):
         self._net, self._first, self._k = net, first, 0
 
     def __call__(self, t, x, noise):
@@ -229,17 +205,11 @@ def _rewards(task, conds, traj: Trajectories, t0=None) -> np.ndarray:
     """Per-step rewards [M, N, H]: Gymnasium's, or minus the task's cost at times t0 [M] + k."""
     if traj.rewards is not None:
         return np.asarray(traj.rewards)
-    M, N, H, _ = traj.X.shape
+    M = traj.X.shape[0]
     t0 = np.zeros(M, int) if t0 is None else np.asarray(t0)
-    t = np.broadcast_to((t0[:, None] + np.arange(H))[:, None], (M, N, H))
-    goals = task.condition_goals(conds)
-    return -np.asarray(_costs(task.cost, jnp.asarray(traj.X), jnp.asarray(traj.U), jnp.asarray(t), jnp.asarray(goals)))
-
-
-@functools.partial(jax.jit, static_argnums=0)
-def _costs(cost, X, U, t, goals):
-    per_step = jax.vmap(cost, (0, 0, 0, None))  # over steps
-    return jax.vmap(jax.vmap(per_step, (0, 0, 0, None)), (0, 0, 0, 0))(X, U, t, goals)
+    per_row = jax.vmap(lambda X, U, g, t: costs.evaluate(task.cost, X, U, g, t))
+    return -np.asarray(per_row(jnp.asarray(traj.X), jnp.asarray(traj.U), jnp.asarray(task.condition_goals(conds)),
+                               jnp.asarray(t0)))
 
 
 # ----------------------------------------------------------------------------- the update
@@ -353,7 +323,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     """One trust-region iteration from collect's batch. Returns (state, metrics)."""
     t0 = time.perf_counter()
     net = config.network()
-    observe = _observe(task)
+    observe = observation_fn(task)
     vine = config.rollouts == "vine"
     traj, conds = batch.trunks, list(batch.conds)
     M = traj.X.shape[0]
