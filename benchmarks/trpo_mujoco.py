@@ -26,17 +26,24 @@ MIN_STEPS = 2048
 TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # issue 10, return at 1M steps
 
 
+SETTINGS = {"Swimmer-v5": {"gamma": 0.9999}}  # the RL zoo's discount for the swimmer (not measured here)
+
+
 def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[dict]:
-    """One run to `steps` environment steps: iterations are added (the run resumes) until it has them."""
+    """One run to `steps` environment steps: iterations are added (the run resumes), sized by
+    the steps per iteration so far, until it has them."""
     out = runs / f"{env}-s{seed}"
-    iterations = max(1, steps // MIN_STEPS)
+    config = TRPOConfig(min_steps=MIN_STEPS, **SETTINGS.get(env, {}))
+    iterations = 1
     while True:
         train(TrainConfig(task=f"gym:{env}", algo="trpo", iterations=iterations, seed=seed, out=out,
-                          algo_config=TRPOConfig(min_steps=MIN_STEPS)), console=Console(file=io.StringIO()))
+                          algo_config=config), console=Console(file=io.StringIO()))
         rows = read_metrics(out / "metrics.csv")
-        if int(rows[-1]["env_steps"]) >= steps:
+        done = int(rows[-1]["env_steps"])
+        if done >= steps:
             break
-        iterations += max(1, (steps - int(rows[-1]["env_steps"])) // MIN_STEPS)
+        per_iteration = max(1, done // len(rows))
+        iterations = len(rows) + max(1, -(-(steps - done) // per_iteration))
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
 
@@ -70,10 +77,10 @@ def main(argv=None) -> None:
         ma = [r["mean_action"] for r in res]
         sa = [r["sampled"] for r in res]
         target = TARGETS.get(env, float("nan"))
-        met = all(v >= target for v in ma)
+        met = "-" if env not in TARGETS else ("**met**" if all(v >= target for v in ma) else "missed")
         lines.append(f"| {env} | {target:g} | {statistics.median(ma):.0f} ({min(ma):.0f}-{max(ma):.0f}) | "
                      f"{statistics.median(sa):.0f} ({min(sa):.0f}-{max(sa):.0f}) | "
-                     f"{statistics.median(r['wall'] for r in res):.0f} | {'**met**' if met else 'missed'} |")
+                     f"{statistics.median(r['wall'] for r in res):.0f} | {met} |")
     lines.append("")
     text = "\n".join(lines)
     print(text)
