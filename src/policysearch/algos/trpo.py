@@ -319,6 +319,16 @@ def _episode_stats(rewards: np.ndarray, valid: np.ndarray, keep: np.ndarray) -> 
     return float(ret.mean()), float(ret.std()), float(length.mean())
 
 
+def _bucket(n: int) -> int:
+    """The smallest power of two >= max(n, 1): sizes rounded so that a run compiles few shapes."""
+    return 1 << max(0, (max(n, 1) - 1).bit_length())
+
+
+def _pad_to(a: np.ndarray, n: int) -> np.ndarray:
+    """a [m, ...] followed by zeros to n rows."""
+    return np.concatenate([a, np.zeros((n - a.shape[0],) + a.shape[1:], a.dtype)])
+
+
 def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     """One trust-region iteration from collect's batch. Returns (state, metrics)."""
     t0 = time.perf_counter()
@@ -347,16 +357,16 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     # the valid steps, flattened and padded with weight 0 to a power of two (few compiled shapes)
     rows, cols = np.nonzero(valid)
     n_valid = rows.size
-    size = 1 << max(0, (max(n_valid, 1) - 1).bit_length())
-    pad = lambda a: np.concatenate([a, np.zeros((size - a.shape[0],) + a.shape[1:], a.dtype)])  # noqa: E731
+    size = _bucket(n_valid)
+    pad = lambda a: _pad_to(a, size)  # noqa: E731
     flat_obs = jnp.asarray(pad(obs[rows, cols]))
     flat_act = jnp.asarray(pad(traj.U[rows, 0, cols]))
     w = pad(np.ones(n_valid))
     terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
     v = np.zeros((B, H))
     v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:n_valid]
-    Bp = 1 << max(0, (B - 1).bit_length())  # rows padded too, for GAE's compiled scan
-    grow = lambda a: np.concatenate([a, np.zeros((Bp - B,) + a.shape[1:], a.dtype)])  # noqa: E731
+    Bp = _bucket(B)  # rows padded too, for GAE's compiled scan
+    grow = lambda a: _pad_to(a, Bp)  # noqa: E731
     adv, ret = trpo.gae(jnp.asarray(grow(rewards)), jnp.asarray(grow(v)), jnp.asarray(grow(valid)),
                         jnp.asarray(grow(terminated)), config.gamma, config.gae_lambda)
     adv, ret = np.asarray(adv)[:B], np.asarray(ret)[:B]
@@ -381,8 +391,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         new, stats = _policy_step(net, params, flat_obs, flat_act, jnp.asarray(pad(a)), jnp.asarray(w),
                                   config.max_kl, config.cg_iters, config.cg_damping, config.backtracks, False)
     # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
-    vf_steps = config.vf_epochs * max(1, -(-n_valid // config.vf_batch))
-    vf_steps = 1 << max(0, (vf_steps - 1).bit_length())  # a power of 2: few compiled variants
+    vf_steps = _bucket(config.vf_epochs * max(1, -(-n_valid // config.vf_batch)))
     vf_loss = float("nan")
     if config.vf_epochs > 0 and n_valid > 0:
         fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, flat_ret, jnp.asarray(w), k_vf,
