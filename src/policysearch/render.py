@@ -23,6 +23,7 @@ import numpy as np
 from policysearch.errors import InputError, RunError
 from policysearch.sampler import RECORD_SPEC, Trajectories
 from policysearch.tasks.base import Condition, Task
+from policysearch.tasks.gym_adapter import GymTask
 
 FORMATS = (".mp4", ".gif")
 
@@ -75,7 +76,7 @@ def frames(
     if traj.physics is None:
         raise ValueError("trajectories carry no physics states; sample them with record=True")
     spec = RECORD_SPEC
-    gym = hasattr(task, "reset_env")  # a Gymnasium task: one model, no goals, a camera that follows the body
+    gym = isinstance(task, GymTask)  # a Gymnasium task: one model, no goals, a camera that follows the body
     tiles = []
     for m, cond in enumerate(conditions):
         model = task.model if gym else task.model(cond)

@@ -45,6 +45,7 @@ from policysearch.guided import NetworkPolicy, observation_fn
 from policysearch.config import TRPOConfig as Config
 from policysearch.errors import InputError
 from policysearch.sampler import Sampler, Trajectories, episode_metric, unit_noise
+from policysearch.tasks.gym_adapter import GymTask
 
 NEEDS = ("reward", "model")
 X_AXIS = ("env_steps", "environment steps (branches included)")
@@ -122,7 +123,7 @@ def eval_policy(config: Config, state: State, task, noise: bool = False) -> Netw
 def _conditions(task, first: int, count: int) -> list:
     """count initial conditions numbered from first: reset seeds for Gymnasium tasks (a fresh
     one for every trajectory of the run), the training conditions in turn for the task suite."""
-    if hasattr(task, "reset_env"):  # a Gymnasium task: its conditions are reset seeds
+    if isinstance(task, GymTask):  # a Gymnasium task: its conditions are reset seeds
         return [task.condition(first + j) for j in range(count)]
     conds = task.train_conditions
     return [conds[(first + j) % len(conds)] for j in range(count)]
@@ -410,7 +411,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         stats.update(kl=0.0, line_search_ok=0.0, step_fraction=0.0, surrogate_gain=0.0)
     ret_mean, ret_std, length = _episode_stats(rewards, traj.valid[:, 0], keep)
     metric = ret_mean
-    if not hasattr(task, "reset_env"):  # the task suite: its own metric
+    if not isinstance(task, GymTask):  # the task suite: its own metric
         per = [task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds) if keep[m]]
         metric = nanmean(np.concatenate(per)) if per else float("nan")
     branch = metrics.get("branch_steps", 0)
