@@ -1,11 +1,16 @@
 """Environment steps per second of trpo's sampling against the raw `mj_step` floor.
 
-The floor is MuJoCo alone: `mj_step(model, data, nstep=frame_skip)` in a loop on one MjData,
-no observation, no reward, no policy. The sampler rows are what `trpo` pays per iteration:
-`n` Gymnasium environments in lockstep, one batched policy call per step, Gymnasium's own
-step (observation, reward, termination), on 1 or more threads. Rollouts that terminate early
-are reset (so every row runs the full step count). Prints a table; docs/benchmarks.md has
-the figures of this machine.
+The sampler rows are what `trpo` pays per iteration: `n` Gymnasium environments in lockstep,
+one batched policy call per step, the physics, then the observations, rewards and
+terminations (by Gymnasium's own `step`, or by the batched kernel of
+`policysearch.tasks.gym_vector`), on 1 or more threads. Rollouts that terminate early end
+(a fresh policy's hopper falls within a few dozen steps), as in training.
+
+The floor is MuJoCo alone on one MjData: `mj_step(model, data, nstep=frame_skip)` in a loop,
+no observation, no reward, no policy, measured two ways: (a) replaying the very transitions
+the sampler made (each saved state and its action, only the mj_step timed), and (b) one
+rollout stepped from the reset state with a constant control. The share is against the
+faster of the two. Prints a table; docs/benchmarks.md has the figures of this machine.
 
     python benchmarks/trpo_sampling.py [--env Hopper-v5] [--steps 20000] [--envs 8]
 """
@@ -17,36 +22,55 @@ import time
 
 import jax
 import mujoco
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from policysearch import tasks
 from policysearch.algos import trpo
 from policysearch.config import SamplerConfig, TRPOConfig
-from policysearch.sampler import make_sampler
+from policysearch.sampler import RECORD_SPEC, make_sampler
 
 
-def floor(env_id: str, steps: int) -> tuple[float, int]:
-    """(steps per second of bare mj_step at the env's frame skip, frame skip)."""
-    task = tasks.make(f"gym:{env_id}")
+MIN_STEPS = 2048  # per iteration, as benchmarks/trpo_mujoco.py trains
+
+
+def loop_floor(task, steps: int) -> float:
+    """Steps per second of bare mj_step at the env's frame skip from the reset state."""
     env = task.make_env()
     model, data = env.model, env.data
-    fs = int(env.frame_skip)
     mujoco.mj_resetData(model, data)
     data.ctrl[:] = 0.1
     t0 = time.perf_counter()
     for _ in range(steps):
-        mujoco.mj_step(model, data, nstep=fs)
-    return steps / (time.perf_counter() - t0), fs
+        mujoco.mj_step(model, data, nstep=env.frame_skip)
+    return steps / (time.perf_counter() - t0)
 
 
-def sampler_rate(env_id: str, steps: int, envs: int, threads: int) -> float:
-    """Valid environment steps per second of trpo's collect (single path) on `envs` rollouts."""
-    task = tasks.make(f"gym:{env_id}")
-    config = TRPOConfig(samples=envs)
+def replay_floor(task, batch) -> float:
+    """Steps per second of bare mj_step on the sampler's own transitions (saved state, action)."""
+    env = task.make_env()
+    model, data = env.model, env.data
+    traj = batch.trunks
+    rows, steps = np.nonzero(traj.valid[:, 0])
+    spent = 0.0
+    for r, k in zip(rows, steps):
+        mujoco.mj_setState(model, data, traj.physics[r, 0, k], RECORD_SPEC)
+        data.ctrl[:] = traj.U[r, 0, k]
+        t0 = time.perf_counter()
+        mujoco.mj_step(model, data, nstep=env.frame_skip)
+        spent += time.perf_counter() - t0
+    return rows.size / spent
+
+
+def sampler_rate(task, steps: int, envs: int, threads: int, kernel) -> float:
+    """Valid environment steps per second of trpo's collect (single path) on `envs` rollouts,
+    stepped by the batched kernel (None: by Gymnasium's step)."""
+    task.__dict__["kernel"] = kernel
+    config = TRPOConfig(samples=envs, min_steps=MIN_STEPS)
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     sampler = make_sampler(SamplerConfig(threads=threads))
-    trpo.collect(config, task, state, sampler, jax.random.PRNGKey(1))  # compile the policy, make the envs
+    trpo.collect(config, task, state, sampler, jax.random.PRNGKey(1))  # make the envs
     done, t0, k = 0, time.perf_counter(), 0
     while done < steps:
         batch = trpo.collect(config, task, state._replace(iteration=state.iteration + k), sampler,
@@ -56,26 +80,44 @@ def sampler_rate(env_id: str, steps: int, envs: int, threads: int) -> float:
     return done / (time.perf_counter() - t0)
 
 
-def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8) -> tuple[str, list[tuple[str, str, str]]]:
-    """(title, rows of (what, steps/s, share of the floor))."""
-    rate0, fs = floor(env_id, steps)
-    rows = [("raw mj_step floor (one MjData, no policy)", f"{rate0:,.0f}", "100%")]
-    for threads in (1, 2):
-        r = sampler_rate(env_id, steps, envs, threads)
-        rows.append((f"trpo collect: {envs} envs in lockstep, batched policy, {threads} thread(s)", f"{r:,.0f}",
-                     f"{100 * r / rate0:.0f}%"))
-    return f"{env_id}, frame_skip {fs}: environment steps per second (a fresh policy)", rows
+def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8) -> tuple[str, list[tuple[str, str, str]], int]:
+    """(title, rows of (what, steps/s, share of the floor), the best 1-thread share in %)."""
+    task = tasks.make(f"gym:{env_id}")
+    fs = int(task.env.frame_skip)
+    config = TRPOConfig(samples=envs, min_steps=MIN_STEPS)
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    trunks = trpo._trajectories(config, task, state, make_sampler(SamplerConfig()), jax.random.PRNGKey(1), True)[0]
+    replay = replay_floor(task, trpo.Batch(trunks, ()))
+    loop = loop_floor(task, steps)
+    floor = max(replay, loop)
+    rows = [("floor (a): mj_step replaying the sampler's transitions", f"{replay:,.0f}", f"{100 * replay / floor:.0f}%"),
+            ("floor (b): mj_step looping from the reset state", f"{loop:,.0f}", f"{100 * loop / floor:.0f}%")]
+    kernel = task.kernel
+    best = 0
+    for label, use, threads in (("Gymnasium's step", False, 1), ("batched kernel", True, 1),
+                                ("batched kernel", True, 2)):
+        if use and kernel is None:
+            continue
+        r = sampler_rate(task, steps, envs, threads, kernel if use else None)
+        share = 100 * r / floor
+        if threads == 1:
+            best = max(best, round(share))
+        rows.append((f"trpo collect, {label}: {envs} envs in lockstep, batched policy, {threads} thread(s)",
+                     f"{r:,.0f}", f"{share:.0f}%"))
+    return f"{env_id}, frame_skip {fs}: environment steps per second (a fresh policy)", rows, best
 
 
 def markdown_section() -> list[str]:
     """The measurement as a section of docs/benchmarks.md, with the issue's target."""
-    title, rows = measure()
-    share = int(rows[1][2].rstrip("%"))
+    title, rows, share = measure()
     return [f"## trpo sampling: {title}", "",
             "`benchmarks/trpo_sampling.py`. Target: at least 60% of the floor at frame_skip 4 for Hopper: "
-            f"**{'met' if share >= 60 else 'not met'}** ({share}% on 1 thread). Gymnasium's own Python `step` "
-            "(observation, health check, reward) costs about as much as the physics, so the floor is out of "
-            "reach while the sampler goes through it.", "",
+            f"**{'met' if share >= 60 else 'not met'}** ({share}% on 1 thread). The floor is MuJoCo alone on one "
+            "MjData, measured on the sampler's own transitions and from the reset state; the share is against the "
+            "faster. The batched kernel (`policysearch.tasks.gym_vector`) computes the observations, rewards and "
+            "terminations of all rollouts in one NumPy expression, equal to Gymnasium's step bit for bit; the "
+            "policy is evaluated in NumPy (`policy.host_mean`). A second thread does not help: the thread pool's "
+            "hand-off per step costs more than half of 8 environments' physics.", "",
             "| what | steps/s | of the floor |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
@@ -85,7 +127,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--envs", type=int, default=8)
     args = p.parse_args()
-    title, rows = measure(args.env, args.steps, args.envs)
+    title, rows, _ = measure(args.env, args.steps, args.envs)
     table = Table(title=title)
     for col in ("what", "steps/s", "of the floor"):
         table.add_column(col, justify="right" if col != "what" else "left")

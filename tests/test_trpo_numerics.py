@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
+from policysearch import policy as pol
 from policysearch import trpo
+from policysearch.config import PolicyConfig
 
 jax.config.update("jax_enable_x64", True)
 
@@ -128,3 +130,17 @@ def test_vine_surrogate_is_self_normalized_and_rewards_likelier_good_actions():
     assert float(trpo.vine_surrogate(better, logp, q)) > 0.0
     # self-normalized: scaling every ratio of a state changes nothing
     assert float(trpo.vine_surrogate(better + 3.0, logp, q)) == pytest.approx(float(trpo.vine_surrogate(better, logp, q)))
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu", "softplus"])
+def test_host_mean_is_the_networks_mean(activation):
+    """The sampler's NumPy forward pass (`policy.host_mean`) is `policy.mean` to rounding,
+    whitening included."""
+    config = PolicyConfig(width=16, depth=2, activation=activation)
+    params = pol.init(config, 5, 3, jax.random.PRNGKey(0))
+    params = params._replace(obs_mean=jnp.arange(5.0), obs_std=jnp.linspace(0.5, 2.0, 5))
+    obs = np.random.default_rng(0).normal(scale=3.0, size=(4, 2, 5))
+    want = np.asarray(pol.mean(config, params, jnp.asarray(obs)))
+    got = pol.host_mean(config, params)(obs)
+    assert got.shape == (4, 2, 3)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

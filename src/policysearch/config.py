@@ -248,7 +248,9 @@ class TRPOConfig:
 
     rollouts: Literal["single", "vine"] = "single"
     samples: int = 8  # trajectories sampled together (in lockstep); vine: the trunks the rollout set is drawn from
-    min_steps: int = 0  # more rounds of `samples` trajectories until the iteration holds this many steps (0: one round)
+    # more rounds until the iteration holds this many steps (0: one round); a later round runs
+    # enough trajectories in lockstep to reach it at the mean length so far (at least `samples`)
+    min_steps: int = 0
     width: int = 64  # hidden units per layer, policy and value function
     depth: int = 2  # hidden layers
     activation: Literal["softplus", "relu", "tanh"] = "tanh"

@@ -41,13 +41,19 @@ class NetworkPolicy:
 
     kind = "network"  # what `eval` reports it measured
 
-    def __init__(self, config: pol.PolicyConfig, params: pol.PolicyParams, task, noise_scale: float = 1.0):
+    def __init__(self, config: pol.PolicyConfig, params: pol.PolicyParams, task, noise_scale: float = 1.0,
+                 host: bool = False):
+        """host: evaluate the network in NumPy (`policy.host_mean`) rather than by a jitted
+        call, faster for a few rollouts per call (trpo)."""
         self._config, self._params, self._observe = config, params, observation_fn(task)
         self._std = np.asarray(params.std) * noise_scale
+        self._host = pol.host_mean(config, params) if host else None
 
     def mean(self, x) -> np.ndarray:
         """mu(o(x)) for states x [..., dX]. NumPy in and out: the jitted call converts its
         arguments itself, faster than a device_put per step (docs/design.md, "trpo")."""
+        if self._host is not None:
+            return self._host(np.asarray(self._observe(x)))
         return np.asarray(_policy_mean(self._config, self._params, self._observe(x)))
 
     def __call__(self, t, x, noise):

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from policysearch.config import PolicyConfig
@@ -31,7 +32,7 @@ Array = jax.Array
 
 ACTIVATIONS = {"softplus": jax.nn.softplus, "relu": jax.nn.relu, "tanh": jnp.tanh}
 
-__all__ = ["PolicyConfig", "PolicyParams", "init", "network", "mean", "whitening", "rewhiten", "rewhiten_to",
+__all__ = ["PolicyConfig", "PolicyParams", "init", "network", "mean", "host_mean", "whitening", "rewhiten", "rewhiten_to",
            "controller_targets",
            "weighted_loss", "optimizer", "fit", "linearize"]
 
@@ -72,6 +73,28 @@ def mean(config: PolicyConfig, params: PolicyParams, obs: Array) -> Array:
     z = (obs - params.obs_mean) / params.obs_std
     flat = z.reshape(-1, z.shape[-1])
     return jax.vmap(net)(flat).reshape(obs.shape[:-1] + (params.std.shape[0],))
+
+
+_HOST_ACTIVATIONS = {"softplus": lambda z: np.logaddexp(z, 0.0), "relu": lambda z: np.maximum(z, 0.0),
+                     "tanh": np.tanh}
+
+
+def host_mean(config: PolicyConfig, params: PolicyParams):
+    """`mean` as a NumPy function o [..., dO] -> mu [..., dU], for the sampler's one call per
+    time step on a few rollouts, where XLA's dispatch costs more than the arithmetic
+    (docs/design.md, "trpo sampling"). Same maths; equal to `mean` to rounding."""
+    layers = [(np.asarray(l.weight), np.asarray(l.bias)) for l in network(config, params).layers]
+    act = _HOST_ACTIVATIONS[config.activation]
+    shift, scale = np.asarray(params.obs_mean), np.asarray(params.obs_std)
+
+    def mu(obs):
+        z = (np.asarray(obs) - shift) / scale
+        for i, (w, b) in enumerate(layers):
+            z = z @ w.T + b
+            if i < len(layers) - 1:
+                z = act(z)
+        return z
+    return mu
 
 
 def whitening(obs: Array, floor: float = 1e-3, weights: Array | None = None) -> tuple[Array, Array]:

@@ -207,6 +207,19 @@ class LockstepSampler:
         """fn over the rollouts' work items, on the thread pool when there is one."""
         return list(map(fn, work) if self._pool is None else self._pool.map(fn, work))
 
+    def _advance(self, model: mujoco.MjModel, datas: list, u: np.ndarray, nstep: int) -> None:
+        """Sets each data's control to its row of u [B, dU] and steps it nstep times: in
+        `threads` chunks on the pool when there is one (mj_step releases the GIL)."""
+        def run(chunk):
+            for d, a in chunk:
+                d.ctrl[:] = a
+                mujoco.mj_step(model, d, nstep=nstep)
+        work = list(zip(datas, u))
+        if self._pool is None or len(work) < 2:
+            return run(work)
+        size = -(-len(work) // self.config.threads)
+        list(self._pool.map(run, [work[i:i + size] for i in range(0, len(work), size)]))
+
     def _gym_envs(self, task: GymTask, count: int) -> list:
         """count unwrapped Gymnasium environments of the task's id, one per rollout."""
         pool = self._envs.setdefault(task.id, [])  # GymTask(id) takes no env options: the id names the env
@@ -240,6 +253,7 @@ class LockstepSampler:
             envs = self._gym_envs(task, M * n)
             models = [envs[0].model] * M
             jobs = [(e.model, e.data) for e in envs]
+            kernel, fs = task.kernel, int(envs[0].frame_skip)
         else:
             models = [task.model(c) for c in conditions]
             datas = [self._data(m, i, n) for i, m in enumerate(models)]
@@ -279,7 +293,8 @@ class LockstepSampler:
         def read_physics(k):
             for idx, (model, d) in enumerate(jobs):
                 mujoco.mj_getState(model, d, physics[idx // n, idx % n, k], spec)
-        bad = [int(w) for w in UNSTABLE_WARNINGS]
+        # each rollout's counters of the warnings that mark a divergence (live views of MjData.warning)
+        warnings = [[d.warning[int(w)] for w in UNSTABLE_WARNINGS] for _, d in jobs]
 
         def read_state() -> np.ndarray:
             if gym:
@@ -326,7 +341,16 @@ class LockstepSampler:
             if k == H - 1 and not gym:
                 break  # the project's tasks: the last action is for the cost, not applied
             live = alive.reshape(-1).copy()
-            if gym:
+            if gym and kernel is not None:
+                run = np.flatnonzero(live)
+                ds, u_run = [jobs[i][1] for i in run], U[:, :, k].reshape(M * n, dU)[run]
+                before = kernel.before(ds)
+                self._advance(models[0], ds, u_run, fs)
+                obs_run, r_run, done_run = kernel.after(ds, before, u_run)
+                obs.reshape(M * n, dX)[run] = obs_run
+                rewards.reshape(M * n, H)[run, k] = r_run
+                done.reshape(-1)[run] = done_run
+            elif gym:
                 results = self._map(gym_step, zip(envs, U[:, :, k].reshape(M * n, dU), live))
                 for idx, res in enumerate(results):
                     if res is not None:
@@ -334,8 +358,8 @@ class LockstepSampler:
                         obs[i, j], rewards[i, j, k], done[i, j] = res
             else:
                 self._map(step, zip(jobs, U[:, :, k].reshape(M * n, dU), live))
-            for idx, (_, d) in enumerate(jobs):
-                if live[idx] and any(d.warning[w].number > 0 for w in bad):
+            for idx in np.flatnonzero(live):
+                if any(w.number for w in warnings[idx]):
                     alive.flat[idx] = False
                     diverged.flat[idx] = True
             if gym:

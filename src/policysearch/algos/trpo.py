@@ -110,11 +110,11 @@ def init(config: Config, task, key: jax.Array) -> State:
 
 def policy(config: Config, state: State, task) -> NetworkPolicy:
     """The sampler policy: the network's mean plus its noise."""
-    return NetworkPolicy(config.network(), state.policy, task)
+    return NetworkPolicy(config.network(), state.policy, task, host=True)
 
 
 def eval_policy(config: Config, state: State, task, noise: bool = False) -> NetworkPolicy:
-    return NetworkPolicy(config.network(), state.policy, task, noise_scale=1.0 if noise else 0.0)
+    return NetworkPolicy(config.network(), state.policy, task, noise_scale=1.0 if noise else 0.0, host=True)
 
 
 # ----------------------------------------------------------------------------- collection
@@ -138,14 +138,26 @@ def _concat(parts: list[Trajectories]) -> Trajectories:
     return Trajectories(*(cat(f) for f in Trajectories._fields))
 
 
+MAX_ROUND = 128  # the most trajectories one round runs in lockstep
+
+
 def _trajectories(config: Config, task, state: State, sampler: Sampler, key, record: bool):
-    """`samples` trajectories at a time until they hold `min_steps` valid steps (at least one
-    round). Returns (trajectories [B, 1, T, ...], their conditions)."""
+    """Rounds of trajectories in lockstep until they hold `min_steps` valid steps (at least one
+    round): `samples` in the first, then as many as reach `min_steps` at the mean length so far
+    (at least `samples`, at most MAX_ROUND), so that short episodes (a falling hopper) keep the
+    batch full rather than running many rounds of a few live rollouts.
+    Returns (trajectories [B, 1, T, ...], their conditions)."""
     parts, conds, steps, r = [], [], 0, 0
     first = int(state.samples)  # trajectories so far: every one gets its own reset seed
+    net = policy(config, state, task)
+    count = config.samples
     while r == 0 or steps < config.min_steps:
-        c = _conditions(task, first + r * config.samples, config.samples)
-        traj = sampler.sample(task, policy(config, state, task), c, 1, jax.random.fold_in(key, r), record=record)
+        if r > 0:
+            mean_length = max(steps / len(conds), 1.0)
+            count = int(np.clip(np.ceil((config.min_steps - steps) / mean_length), config.samples,
+                                max(MAX_ROUND, config.samples)))
+        c = _conditions(task, first + len(conds), count)
+        traj = sampler.sample(task, net, c, 1, jax.random.fold_in(key, r), record=record)
         parts.append(traj)
         conds += c
         steps += int(traj.valid.sum())
@@ -154,7 +166,7 @@ def _trajectories(config: Config, task, state: State, sampler: Sampler, key, rec
 
 
 def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array):
-    """Single path: trajectories of the policy, `samples` at a time, until `min_steps`. Vine:
+    """Single path: trajectories of the policy in rounds until `min_steps` (`_trajectories`). Vine:
     the trunks (the same), the rollout set and its branch rollouts, all branches in one batch."""
     k_trunk, k_set, k_act, k_branch = jax.random.split(key, 4)
     if config.rollouts == "single":

@@ -27,6 +27,7 @@ Two ways to run it:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import mujoco
@@ -100,6 +101,14 @@ class GymTask:
         self.action_low = np.asarray(self.env.action_space.low, np.float64)
         self.action_high = np.asarray(self.env.action_space.high, np.float64)
         self.t = 0
+
+    @functools.cached_property
+    def kernel(self):
+        """The batched step of this environment (`gym_vector.kernel_for`), None where there
+        is none: the sampler then calls each environment's own `step`."""
+        from policysearch.tasks.gym_vector import kernel_for
+
+        return kernel_for(self.env)
 
     @property
     def id(self) -> str:
