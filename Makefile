@@ -4,7 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install train test benchmark results clean
+COMPARE := .venv-compare
+SB3_JSON := runs/compare/trpo_vs_sb3.json
+
+.PHONY: install train test benchmark results compare clean
 
 $(STAMP): pyproject.toml
 	@# Offscreen rendering (MUJOCO_GL=egl) needs EGL and Mesa's software drivers.
@@ -31,9 +34,23 @@ benchmark: $(STAMP)
 	$(BIN)/python benchmarks/iteration_timing.py --write docs/benchmarks.md
 	$(BIN)/python -m pytest -q -m slow
 
-## Paper 3's network-policy results (docs/results.md and its figures): tasks x gps, mdgps x 3 seeds.
-results: $(STAMP)
+## The results page (docs/results.md and its figures): paper 3's tasks x gps, mdgps x 3 seeds, then
+## trpo at 1M steps x 3 seeds, beside sb3-contrib, and vine against single path. Finished runs are reused.
+results: $(STAMP) $(SB3_JSON)
 	$(BIN)/python benchmarks/results.py --write docs/results.md
 
+## trpo timed beside Stable-Baselines3-contrib's TRPO (their own venv: sb3-contrib and CPU torch).
+compare: $(COMPARE)/.installed
+	$(COMPARE)/bin/python benchmarks/trpo_vs_sb3.py --write $(SB3_JSON)
+
+$(SB3_JSON): | $(COMPARE)/.installed
+	$(COMPARE)/bin/python benchmarks/trpo_vs_sb3.py --write $(SB3_JSON)
+
+$(COMPARE)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(COMPARE)
+	$(COMPARE)/bin/pip install --quiet --upgrade pip
+	$(COMPARE)/bin/pip install --quiet -e '.[compare]'
+	touch $@
+
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) $(COMPARE) runs

@@ -1,4 +1,6 @@
-"""Paper 3's network-policy results, reproduced: tasks x algorithms x seeds, curves and targets.
+"""The papers' results, reproduced: paper 3's network policies (tasks x algorithms x seeds,
+curves and targets), then paper 1's trpo (Gymnasium at 1M steps, the wall time beside
+sb3-contrib from `make compare`, vine against single path with GIFs of the gaits).
 
 Each job is an ordinary `policysearch train` run (through `policysearch.run.train`) into its
 own directory under --runs, so the sweep is resumable: a finished job is skipped (its
@@ -12,7 +14,10 @@ checkpoint is at the iteration count), a killed one resumes. Then, per task,
 
     python benchmarks/results.py                                  # every task, gps and mdgps, seeds 0-2
     python benchmarks/results.py --tasks peg2d --write docs/results.md
-    python benchmarks/results.py --tasks peg2d --algos mdgps --seeds 0 --iterations 5   # a smoke run
+    python benchmarks/results.py --tasks peg2d --algos mdgps --seeds 0 --iterations 5 --no-trpo  # a smoke run
+
+trpo's runs go to runs/trpo-mujoco and runs/trpo-vs (benchmarks/trpo_mujoco.py and
+benchmarks/trpo_vine_vs_single.py, which make or reuse them).
 """
 
 from __future__ import annotations
@@ -259,6 +264,59 @@ def _test_gif(task: str, results: dict, args, img_dir: Path) -> str:
             f"--run ... --conditions test`).")
 
 
+TRPO_STEPS = 1_000_000  # issue 10: the return at 1M environment steps
+TRPO_VS_STEPS = 300_000  # vine against single path on the task suite, per run
+COMPARE_JSON = ROOT / "runs" / "compare" / "trpo_vs_sb3.json"  # written by `make compare`
+WALL_RATIO_TARGET = 0.5  # our wall time per 1M steps against sb3-contrib's, at most
+
+
+def sb3_section(path: Path) -> list[str]:
+    """The side-by-side timing against sb3-contrib (benchmarks/trpo_vs_sb3.py's JSON)."""
+    if not path.exists():
+        return [f"Not measured for this page: `make compare` writes {path.relative_to(ROOT)} (a venv of its own with "
+                "sb3-contrib and CPU torch), then this page includes it.", ""]
+    import json
+
+    data = json.loads(path.read_text())
+    rows = data["rows"]
+    lines = [f"`make compare` (`benchmarks/trpo_vs_sb3.py --steps {data['steps']}`): both on {data['env']}, one after "
+             "the other in one process on this machine. sb3-contrib's settings (the RL zoo's Hopper ones): "
+             + ", ".join(f"{k} {v:g}" for k, v in data["sb3_settings"].items())
+             + f", {data['sb3_envs']} environments, VecNormalize. Ours: `--trpo.min-steps 2048`, defaults otherwise. "
+             "Wall time of the training call, our compilation included.", "",
+             "| who | seed | steps | wall s | steps/s | sampled return | mean-action return |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['who']} | {r['seed']} | {r['steps']:,} | {r['wall_s']:.0f} | {r['steps'] / r['wall_s']:,.0f} "
+                     f"| {r['sampled']:.0f} | {r['mean_action']:.0f} |")
+    per_m = lambda who: statistics.median(r["wall_s"] / r["steps"] * 1e6 for r in rows if r["who"] == who)  # noqa: E731
+    ours, theirs = per_m("policysearch trpo"), per_m("sb3-contrib TRPO")
+    ratio = ours / theirs
+    scope = "" if data["steps"] >= TRPO_STEPS else (f" Timed over {data['steps']:,} steps each (the issue allows this "
+                                                    "where 1M is too long for the side-by-side run), scaled to 1M.")
+    lines += ["", f"**Wall time per 1M steps: ours {ours:.0f} s, sb3-contrib's {theirs:.0f} s, ratio {ratio:.2f} "
+              f"(target at most {WALL_RATIO_TARGET}): {'met' if ratio <= WALL_RATIO_TARGET else 'missed'}.**{scope}", ""]
+    return lines
+
+
+def trpo_part(args, console: Console) -> list[str]:
+    """Paper 1's part of the page: trpo at 1M steps on Gymnasium, against sb3-contrib, and the
+    vine against single path on the task suite with its gaits."""
+    import trpo_mujoco
+    import trpo_vine_vs_single
+
+    lines = ["# Paper 1: trust-region policy optimization (`--algo trpo`)", "",
+             f"## Single path on Gymnasium MuJoCo: the return at {TRPO_STEPS:,} environment steps", ""]
+    lines += trpo_mujoco.section(ROOT / "runs" / "trpo-mujoco", list(trpo_mujoco.TARGETS), args.seeds, TRPO_STEPS,
+                                 console)
+    lines += ["## Wall time beside Stable-Baselines3-contrib's TRPO", ""] + sb3_section(COMPARE_JSON)
+    img = Path(args.write).parent / "img" if args.write else None
+    lines += [f"## Vine against single path on the task suite ({TRPO_VS_STEPS:,} environment steps per run)", ""]
+    lines += trpo_vine_vs_single.section(ROOT / "runs" / "trpo-vs", list(trpo_vine_vs_single.TASKS), args.seeds,
+                                         TRPO_VS_STEPS, console, img)
+    return lines
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", nargs="+", default=list(SPECS), choices=list(SPECS))
@@ -267,10 +325,11 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, help="override every task's iteration count")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="where the jobs' run directories go")
     p.add_argument("--write", metavar="PATH", help="write the markdown page (docs/results.md) and its figures")
+    p.add_argument("--no-trpo", action="store_true", help="leave out paper 1's part (trpo)")
     args = p.parse_args(argv)
     console = Console()
     lines = [
-        "# Results: paper 3's network policies",
+        "# Results: paper 3's network policies (guided policy search), then paper 1's trpo",
         "",
         f"Generated by `python benchmarks/results.py {' '.join(sys.argv[1:] if argv is None else argv)}`. "
         "Every figure is the network policy alone (no controller), median over seeds with the range shaded; "
@@ -320,6 +379,8 @@ def main(argv=None) -> None:
         if task == "swimmer":
             lines += [swimmer_reference(), ""]
     lines += claims_table(task_met, swim)
+    if not args.no_trpo:
+        lines += trpo_part(args, console)
     lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "
                   f"{len(by_target)} targets by at least one of the algorithms.** The figures come from the code as "
                   "it is; a missed line is a missed target, not a rounding.", ""]

@@ -100,3 +100,26 @@ def test_the_swimmer_reference_gait_swims_forward_and_standing_still_does_not():
     assert swimmer_gaits.gait_distance(task, 6.0, 0.785) < forward - 0.5
     assert abs(swimmer_gaits.gait_distance(task, 0.0, 0.0)) < 0.05
     assert swimmer_gaits.gait_distance(task, 6.0, -0.785) == forward
+
+
+def test_sb3_wall_time_line_is_judged_per_million_steps(tmp_path):
+    """The side-by-side line divides our median wall time per 1M steps by sb3-contrib's and
+    compares it with 0.5; an absent measurement says how to make it rather than a number."""
+    import json
+
+    def page(ours_s, sb3_s, steps=100_000):
+        rows = [{"who": "policysearch trpo", "seed": 0, "steps": steps + 2000, "wall_s": ours_s * 1.02,
+                 "sampled": 900.0, "mean_action": 1200.0},
+                {"who": "sb3-contrib TRPO", "seed": 0, "steps": steps, "wall_s": sb3_s, "sampled": 1000.0,
+                 "mean_action": 1300.0}]
+        path = tmp_path / "c.json"
+        path.write_text(json.dumps({"env": "Hopper-v5", "steps": steps, "sb3_settings": {"n_steps": 1024},
+                                    "sb3_envs": 2, "rows": rows}))
+        return "\n".join(results.sb3_section(path))
+
+    met = page(30.0, 70.0)
+    assert "ours 300 s, sb3-contrib's 700 s, ratio 0.43" in met and ": met.**" in met and "scaled to 1M" in met
+    missed = page(40.0, 70.0, steps=1_000_000)
+    assert "ratio 0.58" in missed and ": missed.**" in missed and "scaled" not in missed
+    absent = "\n".join(results.sb3_section(results.ROOT / "runs" / "compare" / "nothing-here.json"))
+    assert "make compare" in absent and "ratio" not in absent
