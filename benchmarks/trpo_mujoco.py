@@ -29,21 +29,23 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 SETTINGS = {"Swimmer-v5": {"gamma": 0.9999}}  # the RL zoo's discount for the swimmer
 
 
+CHUNK = 50  # the most iterations added between two looks at the step count
+
+
 def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[dict]:
-    """One run to `steps` environment steps: iterations are added (the run resumes), sized by
-    the steps per iteration so far, until it has them."""
+    """One run to `steps` environment steps: iterations are added (the run resumes) in chunks
+    sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
+    a time, until it has them. A run that already has them is read, not trained."""
     out = runs / f"{env}-s{seed}"
     config = TRPOConfig(min_steps=MIN_STEPS, **SETTINGS.get(env, {}))
-    iterations = 1
-    while True:
+    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").exists() else []
+    while not rows or int(rows[-1]["env_steps"]) < steps:
+        done = int(rows[-1]["env_steps"]) if rows else 0
+        latest = max(1, int(rows[-1]["env_steps_iteration"])) if rows else MIN_STEPS
+        iterations = len(rows) + min(CHUNK, max(1, -(-(steps - done) // latest)))
         train(TrainConfig(task=f"gym:{env}", algo="trpo", iterations=iterations, seed=seed, out=out,
                           algo_config=config), console=Console(file=io.StringIO()))
         rows = read_metrics(out / "metrics.csv")
-        done = int(rows[-1]["env_steps"])
-        if done >= steps:
-            break
-        per_iteration = max(1, done // len(rows))
-        iterations = len(rows) + max(1, -(-(steps - done) // per_iteration))
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
 
