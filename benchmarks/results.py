@@ -307,10 +307,10 @@ def trpo_part(args, console: Console) -> list[str]:
 
     lines = ["# Paper 1: trust-region policy optimization (`--algo trpo`)", "",
              f"## Single path on Gymnasium MuJoCo: the return at {TRPO_STEPS:,} environment steps", ""]
-    lines += trpo_mujoco.section(ROOT / "runs" / "trpo-mujoco", list(trpo_mujoco.TARGETS), args.seeds, TRPO_STEPS,
-                                 console)
-    lines += ["## Wall time beside Stable-Baselines3-contrib's TRPO", ""] + sb3_section(COMPARE_JSON)
     img = Path(args.write).parent / "img" if args.write else None
+    lines += trpo_mujoco.section(ROOT / "runs" / "trpo-mujoco", list(trpo_mujoco.TARGETS), args.seeds, TRPO_STEPS,
+                                 console, img)
+    lines += ["## Wall time beside Stable-Baselines3-contrib's TRPO", ""] + sb3_section(COMPARE_JSON)
     lines += [f"## Vine against single path on the task suite ({TRPO_VS_STEPS:,} environment steps per run)", ""]
     lines += trpo_vine_vs_single.section(ROOT / "runs" / "trpo-vs", list(trpo_vine_vs_single.TASKS), args.seeds,
                                          TRPO_VS_STEPS, console, img)

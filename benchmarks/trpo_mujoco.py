@@ -59,8 +59,13 @@ def at_budget(rows: list[dict], steps: int) -> dict:
             "mean_action": evals[-1] if evals else float("nan"), "wall": float(row["wall_s"])}
 
 
-def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: Console) -> list[str]:
-    """The markdown table of the runs (made or reused) at the budget, against the targets."""
+GIF_STEPS = 200  # control steps shown in a gait's GIF
+
+
+def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: Console,
+            img: Path | None = None) -> list[str]:
+    """The markdown table of the runs (made or reused) at the budget, against the targets; with
+    img, also a GIF there of each env's gait (the best seed's last checkpoint, the mean action)."""
     lines = [f"`python benchmarks/trpo_mujoco.py --steps {steps} --seeds {' '.join(map(str, seeds))}`: "
              f"`--trpo.min-steps {MIN_STEPS}`, defaults otherwise"
              + "".join(f"; {env}: " + ", ".join(f"`--trpo.{k.replace('_', '-')} {v:g}`" for k, v in kw.items())
@@ -69,8 +74,12 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
              "one episode) before the budget; the sampled return is the mean over the iteration's episodes.", "",
              "| env | target | mean-action return | sampled return | wall s per run | met |",
              "|---|---:|---|---|---:|---|"]
+    gifs = []
     for env in envs:
         res = [at_budget(run(runs, env, s, steps, console), steps) for s in seeds]
+        if img is not None:
+            best = seeds[max(range(len(seeds)), key=lambda i: res[i]["mean_action"])]
+            gifs.append(gait_gif(runs / f"{env}-s{best}", img / f"trpo-{env}.gif", env, best))
         ma = [r["mean_action"] for r in res]
         sa = [r["sampled"] for r in res]
         target = TARGETS.get(env, float("nan"))
@@ -78,7 +87,21 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
         lines.append(f"| {env} | {target:g} | {statistics.median(ma):.0f} ({min(ma):.0f}-{max(ma):.0f}) | "
                      f"{statistics.median(sa):.0f} ({min(sa):.0f}-{max(sa):.0f}) | "
                      f"{statistics.median(r['wall'] for r in res):.0f} | {met} |")
-    return lines + [""]
+    return lines + [""] + gifs + ([""] if gifs else [])
+
+
+def gait_gif(run_dir: Path, gif: Path, env: str, seed: int) -> str:
+    """Renders the run's policy (one episode, the mean action, the first GIF_STEPS steps);
+    returns the markdown line."""
+    from policysearch.config import RenderConfig
+    from policysearch.run import render
+
+    rows = read_metrics(run_dir / "metrics.csv")
+    gif.parent.mkdir(parents=True, exist_ok=True)
+    render(RenderConfig(out=gif, run=run_dir, width=128, height=96, max_conditions=1, max_steps=GIF_STEPS),
+           console=Console(file=io.StringIO()))
+    return (f"![{env}](img/{gif.name}) {env}, seed {seed} (the best at the budget), its last checkpoint "
+            f"({int(rows[-1]['env_steps']):,} steps), the mean action, the first {GIF_STEPS} steps.")
 
 
 def main(argv=None) -> None:

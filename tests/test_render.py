@@ -48,7 +48,16 @@ def test_render_a_run_to_video(reacher_run, tmp_path, suffix):
     assert frames[0].std() > 5 and np.abs(frames[0].astype(float) - frames[-1]).mean() > 0.5  # the arm moved
 
 
+def test_render_can_show_fewer_conditions_and_steps(reacher_run, tmp_path):
+    path = render(RenderConfig(out=tmp_path / "short.gif", run=reacher_run, width=64, height=48, max_conditions=1,
+                               max_steps=7))
+    frames = np.stack([f for f in imageio.get_reader(path)])
+    assert frames.shape[:3] == (7, 48, 64)  # one condition, the first 7 steps
+
+
 def test_render_rejects_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="max_steps=-1 is out of range"):
+        RenderConfig(out=tmp_path / "v.gif", max_steps=-1)
     with pytest.raises(ValueError, match="allowed: .mp4, .gif"):
         RenderConfig(out=tmp_path / "v.avi")
     with pytest.raises(ValueError, match="not a run directory"):

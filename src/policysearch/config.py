@@ -395,10 +395,14 @@ class RenderConfig:
     width: int = 320  # pixels per condition
     height: int = 240
     conditions: Literal["train", "test"] = "train"  # which conditions ("test" needs a network policy)
+    max_conditions: int = 0  # show only the first this many conditions (0: all)
+    max_steps: int = 0  # show only the first this many control steps (0: the whole episode)
 
     def __post_init__(self):
         _check_types("", self)
-        _check("", self, [("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]")])
+        _check("", self, [("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]"),
+                          ("max_conditions", 0 <= self.max_conditions <= 10_000, "in [0, 10000] (0: all)"),
+                          ("max_steps", 0 <= self.max_steps <= 10_000_000, "in [0, 10000000] (0: all)")])
         _choice("", self, "conditions", ("train", "test"))
         if Path(self.out).suffix not in (".mp4", ".gif"):
             raise ConfigError(f"out={str(self.out)!r} has an unsupported format; allowed: .mp4, .gif")

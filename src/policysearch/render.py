@@ -71,8 +71,10 @@ def frames(
     sample: int = 0,
     width: int = 320,
     height: int = 240,
+    steps: int | None = None,
 ) -> np.ndarray:
-    """Frames [T, height, width * M, 3] (uint8) of rollout `sample` of each condition."""
+    """Frames [T, height, width * M, 3] (uint8) of rollout `sample` of each condition (only the
+    first `steps` time steps when given)."""
     if traj.physics is None:
         raise ValueError("trajectories carry no physics states; sample them with record=True")
     spec = RECORD_SPEC
@@ -86,7 +88,7 @@ def frames(
         renderer = _renderer(model, height, width)
         camera = _tracking_camera(model) if gym else task.camera
         seq = []
-        for t in range(traj.physics.shape[2]):
+        for t in range(min(traj.physics.shape[2], steps or traj.physics.shape[2])):
             mujoco.mj_setState(model, data, traj.physics[m, sample, t], spec)
             if not gym:
                 task.apply_goal(model, data, cond)
@@ -103,10 +105,23 @@ def _tracking_camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
     cam.trackbodyid = 1 if model.nbody > 1 else 0
-    cam.distance = 1.5 * float(model.stat.extent)
+    cam.distance = 2.0 * _body_extent(model)
     cam.elevation = -15.0
     cam.azimuth = 90.0
     return cam
+
+
+def _body_extent(model: mujoco.MjModel) -> float:
+    """The size of the model's bodies at qpos0, floors and other planes left out (MuJoCo's
+    stat.extent includes them, which puts a tracking camera far from a small robot)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    solid = model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE
+    if not solid.any():
+        return float(model.stat.extent)
+    pos, r = data.geom_xpos[solid], model.geom_rbound[solid]
+    span = (pos + r[:, None]).max(0) - (pos - r[:, None]).min(0)
+    return float(max(np.max(span), 0.1))
 
 
 def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:

@@ -659,7 +659,8 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
     conds = task.conditions(_splits(algo, task, cfg.conditions)[0])
     shown = algo.eval_policy(algo_cfg, state, task)
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True)
-    video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height)
+    conds = conds[:cfg.max_conditions] if cfg.max_conditions else conds  # every condition sampled, these shown
+    video = rendering.frames(task, traj, conds, width=cfg.width, height=cfg.height, steps=cfg.max_steps or None)
     path = rendering.write_video(cfg.out, video, fps=1.0 / task.dt)
     metric = np.mean([episode_metric(task, traj, m, c) for m, c in enumerate(conds)])
     console.print(f"wrote {path}: {task.id}, {label} ({algo.name}), {len(conds)} {cfg.conditions} conditions, "
