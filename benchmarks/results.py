@@ -282,7 +282,7 @@ def sb3_section(path: Path) -> list[str]:
     lines = [f"`make compare` (`benchmarks/trpo_vs_sb3.py --steps {data['steps']}`): both on {data['env']}, one after "
              "the other in one process on this machine. sb3-contrib's settings (the RL zoo's Hopper ones): "
              + ", ".join(f"{k} {v:g}" for k, v in data["sb3_settings"].items())
-             + f", {data['sb3_envs']} environments, VecNormalize. Ours: `--trpo.min-steps 2048`, defaults otherwise. "
+             + f", {data['sb3_envs']} environments, VecNormalize. Ours: the Hopper settings of the table above. "
              "Wall time of the training call, our compilation included.", "",
              "| who | seed | steps | wall s | steps/s | sampled return | mean-action return |",
              "|---|---:|---:|---:|---:|---:|---:|"]

@@ -26,7 +26,12 @@ MIN_STEPS = 2048
 TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # issue 10, return at 1M steps
 
 
-SETTINGS = {"Swimmer-v5": {"gamma": 0.9999}}  # the RL zoo's discount for the swimmer
+# Per env, where they differ from the defaults. Hopper and Walker2d: the RL zoo's settings for
+# sb3-contrib's TRPO on Hopper, in our terms (target KL 0.04, 25 CG steps, 20 critic epochs);
+# Walker2d-v5 seed 0 went from 1702 to 3992 (test return at 1M) with them. Swimmer: the zoo's
+# discount 0.9999 (with 0.99 it stalls near 120).
+ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
+SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO, "Swimmer-v5": {"gamma": 0.9999}}
 
 
 CHUNK = 50  # the most iterations added between two looks at the step count
@@ -62,6 +67,15 @@ def at_budget(rows: list[dict], steps: int) -> dict:
 GIF_STEPS = 200  # control steps shown in a gait's GIF
 
 
+def test_return(run_dir: Path) -> float:
+    """The mean action's return of the run's last checkpoint, averaged over the task's test
+    conditions (4 reset seeds the run never trained from)."""
+    from policysearch.config import EvalConfig
+    from policysearch.run import evaluate
+
+    return float(evaluate(EvalConfig(run=run_dir, conditions="test"))["test_metric"])
+
+
 def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: Console,
             img: Path | None = None) -> list[str]:
     """The markdown table of the runs (made or reused) at the budget, against the targets; with
@@ -70,22 +84,27 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
              f"`--trpo.min-steps {MIN_STEPS}`, defaults otherwise"
              + "".join(f"; {env}: " + ", ".join(f"`--trpo.{k.replace('_', '-')} {v:g}`" for k, v in kw.items())
                        for env, kw in SETTINGS.items() if env in envs)
-             + ". Median and range over seeds; the mean action's return is the last evaluation (every 10 iterations, "
-             "one episode) before the budget; the sampled return is the mean over the iteration's episodes.", "",
-             "| env | target | mean-action return | sampled return | wall s per run | met |",
-             "|---|---:|---|---|---:|---|"]
+             + ". **Test return**: the last checkpoint (the first iteration at or past the budget), its mean "
+             "action, averaged over the 4 test reset seeds; mean +- standard deviation over the training seeds, "
+             "then each seed. The target is judged on that mean, as the published figures are means over seeds. "
+             "In-run: the last evaluation during training (every 10 iterations, one training episode), median "
+             "over seeds; sampled: the mean return of the last iteration's episodes, with the policy's noise.", "",
+             "| env | target | test return | per seed | in-run (median) | sampled (median) | wall s per run | met |",
+             "|---|---:|---:|---|---:|---:|---:|---|"]
     gifs = []
     for env in envs:
         res = [at_budget(run(runs, env, s, steps, console), steps) for s in seeds]
+        tests = [test_return(runs / f"{env}-s{s}") for s in seeds]
         if img is not None:
-            best = seeds[max(range(len(seeds)), key=lambda i: res[i]["mean_action"])]
+            best = seeds[max(range(len(seeds)), key=lambda i: tests[i])]
             gifs.append(gait_gif(runs / f"{env}-s{best}", img / f"trpo-{env}.gif", env, best))
-        ma = [r["mean_action"] for r in res]
-        sa = [r["sampled"] for r in res]
         target = TARGETS.get(env, float("nan"))
-        met = "-" if env not in TARGETS else ("**met**" if all(v >= target for v in ma) else "missed")
-        lines.append(f"| {env} | {target:g} | {statistics.median(ma):.0f} ({min(ma):.0f}-{max(ma):.0f}) | "
-                     f"{statistics.median(sa):.0f} ({min(sa):.0f}-{max(sa):.0f}) | "
+        mean = statistics.mean(tests)
+        std = statistics.stdev(tests) if len(tests) > 1 else 0.0
+        met = "-" if env not in TARGETS else ("**met**" if mean >= target else "missed")
+        lines.append(f"| {env} | {target:g} | {mean:.0f} +- {std:.0f} | {', '.join(f'{v:.0f}' for v in tests)} | "
+                     f"{statistics.median(r['mean_action'] for r in res):.0f} | "
+                     f"{statistics.median(r['sampled'] for r in res):.0f} | "
                      f"{statistics.median(r['wall'] for r in res):.0f} | {met} |")
     return lines + [""] + gifs + ([""] if gifs else [])
 
@@ -100,7 +119,7 @@ def gait_gif(run_dir: Path, gif: Path, env: str, seed: int) -> str:
     gif.parent.mkdir(parents=True, exist_ok=True)
     render(RenderConfig(out=gif, run=run_dir, width=128, height=96, max_conditions=1, max_steps=GIF_STEPS),
            console=Console(file=io.StringIO()))
-    return (f"![{env}](img/{gif.name}) {env}, seed {seed} (the best at the budget), its last checkpoint "
+    return (f"![{env}](img/{gif.name}) {env}, seed {seed} (the best test return), its last checkpoint "
             f"({int(rows[-1]['env_steps']):,} steps), the mean action, the first {GIF_STEPS} steps.")
 
 

@@ -13,12 +13,14 @@ rollout stepped from the reset state with a constant control. The share is again
 faster of the two. Prints a table; docs/benchmarks.md has the figures of this machine.
 
     python benchmarks/trpo_sampling.py [--env Hopper-v5] [--steps 20000] [--envs 8]
+    python benchmarks/trpo_sampling.py --write docs/benchmarks.md   # refresh that section only
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import jax
 import mujoco
@@ -121,12 +123,31 @@ def markdown_section() -> list[str]:
             "| what | steps/s | of the floor |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+def replace_section(path: Path, section: list[str]) -> None:
+    """Puts `section` (its first line a '## trpo sampling' heading) in place of that section of
+    the markdown file at path, or at its end if it has none."""
+    lines = path.read_text().splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("## trpo sampling")), None)
+    if start is None:
+        lines += [""] + section
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        lines[start:end] = section
+    path.write_text("\n".join(lines).rstrip("\n") + "\n")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--envs", type=int, default=8)
+    p.add_argument("--write", metavar="PATH", help="replace the 'trpo sampling' section of this markdown file "
+                   "(docs/benchmarks.md; Hopper-v5 and the defaults)")
     args = p.parse_args()
+    if args.write:
+        replace_section(Path(args.write), markdown_section())
+        print(f"wrote its section of {args.write}")
+        return
     title, rows, _ = measure(args.env, args.steps, args.envs)
     table = Table(title=title)
     for col in ("what", "steps/s", "of the floor"):
