@@ -11,6 +11,7 @@ from policysearch.algos import trpo
 from policysearch.config import EvalConfig, RenderConfig, TRPOConfig
 from policysearch.run import TrainConfig, evaluate, metric_columns_equal, read_metrics, render, train
 from policysearch.sampler import LockstepSampler, unit_noise
+from policysearch.tasks.gym_adapter import GymTask
 
 PENDULUM = "gym:InvertedPendulum-v5"
 VINE = dict(rollouts="vine", samples=4, vine_states=128, vine_actions=2, vine_horizon=10)
@@ -141,3 +142,28 @@ def test_a_column_measured_every_few_iterations_is_plotted_through_its_points(tm
     assert trpo.evaluate(config, task, state._replace(iteration=state.iteration + 2), sampler) == {}
     assert "policy/train_metric" in trpo.evaluate(config, task, state._replace(iteration=state.iteration + 3), sampler)
     assert "policy/test_metric" in trpo.evaluate(config, task, state._replace(iteration=state.iteration + 1), sampler)
+
+
+def test_a_rowwise_policy_sees_only_the_running_rows_and_samples_the_same():
+    """trpo's NumPy network is called on the running rows only (`rowwise`); the rollouts are
+    those of the same network called on every row."""
+    task = GymTask("Hopper-v5", T=120)
+    config = trpo.Config(samples=6)
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    net = trpo.policy(config, state, task)
+    assert net.rowwise
+    calls = []
+
+    class Everything:  # the same network, without rowwise: every row every step
+        def __call__(self, t, x, noise):
+            calls.append(x.shape)
+            return net(t, x, noise)
+
+    conds = [task.condition(s) for s in range(6)]
+    a = LockstepSampler().sample(task, net, conds, 1, jax.random.PRNGKey(3))
+    b = LockstepSampler().sample(task, Everything(), conds, 1, jax.random.PRNGKey(3))
+    assert a.done.any() and (a.lengths < task.T).any()  # some rollouts stopped early
+    assert all(shape == (6, 1, task.dO) for shape in calls)
+    np.testing.assert_allclose(a.X, b.X, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_allclose(a.rewards, b.rewards, rtol=1e-12, atol=1e-12)

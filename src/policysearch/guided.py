@@ -48,6 +48,7 @@ class NetworkPolicy:
         self._config, self._params, self._observe = config, params, observation_fn(task)
         self._std = np.asarray(params.std) * noise_scale
         self._host = pol.host_mean(config, params) if host else None
+        self.rowwise = host  # the sampler may pass only the running rows (the jitted call keeps the whole batch)
 
     def mean(self, x) -> np.ndarray:
         """mu(o(x)) for states x [..., dX]. NumPy in and out: the jitted call converts its

@@ -22,6 +22,8 @@ policies with per-sample parameters (which index them by the [M, N] layout: row 
 is conditions[m], column j its j-th rollout, e.g. an action sequence A [M, N, T, dU]
 played as A[:, :, t]) all sample through the same code. Rows of stopped rollouts
 (diverged or terminated) are still passed to the policy; their actions are replaced by 0.
+A policy with `rowwise = True` (the same function of every row, as trpo's NumPy network)
+is instead called on the running rows only, x [K, dX] and noise [K, dU].
 
 Randomness: the action noise is `noise` when the caller supplies it ([M, N, horizon,
 dU], e.g. one draw shared by K branches from one state: common random numbers), and
@@ -333,7 +335,11 @@ class LockstepSampler:
                 if record:
                     physics[:, :, k + 1:] = physics[:, :, k:k + 1]
                 break
-            u = policy(start_t + k, X[:, :, k], noise[:, :, k])
+            if getattr(policy, "rowwise", False) and not alive.all():  # only the running rows
+                u = np.zeros((M, n, dU))
+                u[alive] = policy(start_t + k, X[:, :, k][alive], noise[:, :, k][alive])
+            else:
+                u = policy(start_t + k, X[:, :, k], noise[:, :, k])
             if k == 0 and np.shape(u) != (M, n, dU):
                 raise ValueError(f"the policy returned actions of shape {np.shape(u)}; {task.id} with {M} conditions "
                                  f"x {n} rollouts needs (M, n, dU) = {(M, n, dU)}")
