@@ -29,9 +29,12 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 # Per env, where they differ from the defaults. Hopper and Walker2d: the RL zoo's settings for
 # sb3-contrib's TRPO on Hopper, in our terms (target KL 0.04, 25 CG steps, 20 critic epochs);
 # Walker2d-v5 seed 0 went from 1702 to 3992 (test return at 1M) with them. Swimmer: the zoo's
-# discount 0.9999 (with 0.99 it stalls near 120).
+# discount 0.9999 (with 0.99 it stalls near 120) and 2 trajectories (2000 steps) per iteration,
+# as the zoo's 2 x 1024-step updates: a swimmer never terminates, so 8 trajectories were 8000
+# steps an iteration, 125 updates in 1M (test return 313 +- 16 over 3 seeds; seed 0: 329 -> 351).
 ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
-SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO, "Swimmer-v5": {"gamma": 0.9999}}
+SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO,
+            "Swimmer-v5": {"gamma": 0.9999, "samples": 2, "min_steps": 0, **ZOO}}
 
 
 CHUNK = 50  # the most iterations added between two looks at the step count
@@ -42,7 +45,7 @@ def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[d
     sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
     a time, until it has them. A run that already has them is read, not trained."""
     out = runs / f"{env}-s{seed}"
-    config = TRPOConfig(min_steps=MIN_STEPS, **SETTINGS.get(env, {}))
+    config = TRPOConfig(**{"min_steps": MIN_STEPS, **SETTINGS.get(env, {})})
     rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").exists() else []
     while not rows or int(rows[-1]["env_steps"]) < steps:
         done = int(rows[-1]["env_steps"]) if rows else 0
