@@ -16,7 +16,7 @@ the last training episodes (the policy's noise) and of 5 episodes with the mean 
 sb3-contrib and torch are not dependencies of the library: this script needs the `compare`
 extra, which `make compare` installs into its own venv (.venv-compare) and runs this in.
 
-    python benchmarks/trpo_vs_sb3.py [--steps 100000] [--seeds 0] [--write PATH.json]
+    python benchmarks/trpo_vs_sb3.py [--steps 1000000] [--seeds 0] [--write PATH.json]   # about 20 minutes
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def table(rows: list[dict]) -> Table:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--steps", type=int, default=1_000_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--write", metavar="PATH", help="write the rows as JSON (benchmarks/results.py reads them)")
     args = p.parse_args(argv)
