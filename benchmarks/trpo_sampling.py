@@ -82,31 +82,40 @@ def sampler_rate(task, steps: int, envs: int, threads: int, kernel) -> float:
     return done / (time.perf_counter() - t0)
 
 
-def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8) -> tuple[str, list[tuple[str, str, str]], int]:
-    """(title, rows of (what, steps/s, share of the floor), the best 1-thread share in %)."""
+ROUNDS = 3  # the machine's speed drifts: each round measures the floors and every row back to back
+
+
+def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8,
+            rounds: int = ROUNDS) -> tuple[str, list[tuple[str, str, str]], int]:
+    """(title, rows of (what, median steps/s, median share of its round's floor), the best
+    1-thread share in %). Each round measures both floors and then every sampler row; a row's
+    share is against the faster floor of its own round."""
     task = tasks.make(f"gym:{env_id}")
     fs = int(task.env.frame_skip)
     config = TRPOConfig(samples=envs, min_steps=MIN_STEPS)
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     trunks = trpo._trajectories(config, task, state, make_sampler(SamplerConfig()), jax.random.PRNGKey(1), True)[0]
-    replay = replay_floor(task, trpo.Batch(trunks, ()))
-    loop = loop_floor(task, steps)
-    floor = max(replay, loop)
-    rows = [("floor (a): mj_step replaying the sampler's transitions", f"{replay:,.0f}", f"{100 * replay / floor:.0f}%"),
-            ("floor (b): mj_step looping from the reset state", f"{loop:,.0f}", f"{100 * loop / floor:.0f}%")]
     kernel = task.kernel
-    best = 0
-    for label, use, threads in (("Gymnasium's step", False, 1), ("batched kernel", True, 1),
-                                ("batched kernel", True, 2)):
-        if use and kernel is None:
-            continue
-        r = sampler_rate(task, steps, envs, threads, kernel if use else None)
-        share = 100 * r / floor
-        if threads == 1:
-            best = max(best, round(share))
-        rows.append((f"trpo collect, {label}: {envs} envs in lockstep, batched policy, {threads} thread(s)",
-                     f"{r:,.0f}", f"{share:.0f}%"))
-    return f"{env_id}, frame_skip {fs}: environment steps per second (a fresh policy)", rows, best
+    variants = [(f"trpo collect, {label}: {envs} envs in lockstep, batched policy, {threads} thread(s)", use, threads)
+                for label, use, threads in (("Gymnasium's step", False, 1), ("batched kernel", True, 1),
+                                            ("batched kernel", True, 2)) if not (use and kernel is None)]
+    names = ["floor (a): mj_step replaying the sampler's transitions",
+             "floor (b): mj_step looping from the reset state"] + [v[0] for v in variants]
+    rates: dict[str, list[float]] = {n: [] for n in names}
+    shares: dict[str, list[float]] = {n: [] for n in names}
+    for _ in range(rounds):
+        got = [replay_floor(task, trpo.Batch(trunks, ())), loop_floor(task, steps)]
+        got += [sampler_rate(task, steps, envs, threads, kernel if use else None) for _, use, threads in variants]
+        floor = max(got[:2])
+        for name, rate in zip(names, got):
+            rates[name].append(rate)
+            shares[name].append(100 * rate / floor)
+    med = lambda v: float(np.median(v))  # noqa: E731
+    rows = [(n, f"{med(rates[n]):,.0f}", f"{med(shares[n]):.0f}% ({min(shares[n]):.0f}-{max(shares[n]):.0f}%)")
+            for n in names]
+    best = max(round(med(shares[v[0]])) for v in variants if v[2] == 1)
+    return (f"{env_id}, frame_skip {fs}: environment steps per second (a fresh policy; median of {rounds} rounds)",
+            rows, best)
 
 
 def markdown_section() -> list[str]:
@@ -114,13 +123,14 @@ def markdown_section() -> list[str]:
     title, rows, share = measure()
     return [f"## trpo sampling: {title}", "",
             "`benchmarks/trpo_sampling.py`. Target: at least 60% of the floor at frame_skip 4 for Hopper: "
-            f"**{'met' if share >= 60 else 'not met'}** ({share}% on 1 thread). The floor is MuJoCo alone on one "
-            "MjData, measured on the sampler's own transitions and from the reset state; the share is against the "
-            "faster. The batched kernel (`policysearch.tasks.gym_vector`) computes the observations, rewards and "
+            f"**{'met' if share >= 60 else 'not met'}** ({share}% on 1 thread, the median over rounds). The floor is "
+            "MuJoCo alone on one MjData, measured on the sampler's own transitions and from the reset state; a "
+            "row's share is against the faster floor of the same round (this machine's speed drifts by a third "
+            "between minutes, so each round measures everything back to back; the range is over rounds). The batched kernel (`policysearch.tasks.gym_vector`) computes the observations, rewards and "
             "terminations of all rollouts in one NumPy expression, equal to Gymnasium's step bit for bit; the "
-            "policy is evaluated in NumPy (`policy.host_mean`). A second thread does not help: the thread pool's "
-            "hand-off per step costs more than half of 8 environments' physics.", "",
-            "| what | steps/s | of the floor |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
+            "policy is evaluated in NumPy (`policy.host_mean`). With 2 threads the rounds of many trajectories "
+            "step their physics in two chunks at once (mj_step releases the GIL).", "",
+            "| what | steps/s | of the floor (range) |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
 def replace_section(path: Path, section: list[str]) -> None:
