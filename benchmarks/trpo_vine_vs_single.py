@@ -36,16 +36,21 @@ def variant(name: str, task_T: int) -> tuple[TRPOConfig, int]:
 
 
 def run(runs: Path, task: str, name: str, seed: int, steps: int, console: Console) -> list[dict]:
+    """One run to at least `steps` environment steps (branches included): iterations are added
+    (the run resumes), sized by the latest iteration's steps, until it has them."""
     from policysearch import tasks
 
-    T = tasks.make(task).T
-    cfg, per_iteration = variant(name, T)
-    iterations = max(1, -(-steps // per_iteration))
+    cfg, per_iteration = variant(name, tasks.make(task).T)
     out = runs / f"{task}-{name}-s{seed}"
-    train(TrainConfig(task=task, algo="trpo", iterations=iterations, seed=seed, out=out, algo_config=cfg),
-          console=Console(file=io.StringIO()))
-    rows = read_metrics(out / "metrics.csv")
-    console.print(f"{task} {name} seed {seed}: {iterations} iterations, {rows[-1]['env_steps']} steps")
+    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").exists() else []
+    while not rows or int(rows[-1]["env_steps"]) < steps:
+        done = int(rows[-1]["env_steps"]) if rows else 0
+        latest = max(1, int(rows[-1]["env_steps_iteration"])) if rows else per_iteration
+        iterations = len(rows) + max(1, -(-(steps - done) // latest))
+        train(TrainConfig(task=task, algo="trpo", iterations=iterations, seed=seed, out=out, algo_config=cfg),
+              console=Console(file=io.StringIO()))
+        rows = read_metrics(out / "metrics.csv")
+    console.print(f"{task} {name} seed {seed}: {len(rows)} iterations, {rows[-1]['env_steps']} steps")
     return rows
 
 
