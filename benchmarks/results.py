@@ -33,6 +33,8 @@ from pathlib import Path
 
 from rich.console import Console
 
+from _page import emit
+
 import policysearch  # noqa: F401  (float64, thread defaults)
 from policysearch.errors import InputError
 from policysearch.run import TrainConfig, read_metrics, train
@@ -384,11 +386,7 @@ def main(argv=None) -> None:
     lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "
                   f"{len(by_target)} targets by at least one of the algorithms.** The figures come from the code as "
                   "it is; a missed line is a missed target, not a rounding.", ""]
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        Path(args.write).write_text(text)
-        console.print(f"wrote {args.write}")
+    emit(lines, args.write, console)
 
 
 if __name__ == "__main__":

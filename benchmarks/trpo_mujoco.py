@@ -18,6 +18,8 @@ from pathlib import Path
 
 from rich.console import Console
 
+from _page import emit
+
 from policysearch.config import TRPOConfig
 from policysearch.run import TrainConfig, read_metrics, train
 
@@ -137,11 +139,7 @@ def main(argv=None) -> None:
     console = Console()
     lines = [f"# trpo (single path) on Gymnasium MuJoCo at {args.steps:,} steps", ""]
     lines += section(args.runs, args.envs, args.seeds, args.steps, console)
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        Path(args.write).write_text(text)
-        console.print(f"wrote {args.write}")
+    emit(lines, args.write, console)
 
 
 if __name__ == "__main__":

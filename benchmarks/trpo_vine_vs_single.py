@@ -17,6 +17,8 @@ from pathlib import Path
 
 from rich.console import Console
 
+from _page import emit
+
 from policysearch.config import RenderConfig, TRPOConfig
 from policysearch.run import TrainConfig, read_metrics, render, train
 
@@ -125,11 +127,7 @@ def main(argv=None) -> None:
     img = Path(args.write).parent / "img" if args.write else None
     lines = ["# TRPO: vine against single path on the task suite", ""]
     lines += section(args.runs, args.tasks, args.seeds, args.steps, console, img)
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        Path(args.write).write_text(text)
-        console.print(f"wrote {args.write}")
+    emit(lines, args.write, console)
 
 
 if __name__ == "__main__":
