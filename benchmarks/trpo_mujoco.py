@@ -18,10 +18,10 @@ from pathlib import Path
 
 from rich.console import Console
 
-from _page import emit
+from _page import emit, train_to_steps
 
 from policysearch.config import TRPOConfig
-from policysearch.run import TrainConfig, read_metrics, train
+from policysearch.run import read_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 MIN_STEPS = 2048
@@ -46,16 +46,8 @@ def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[d
     """One run to `steps` environment steps: iterations are added (the run resumes) in chunks
     sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
     a time, until it has them. A run that already has them is read, not trained."""
-    out = runs / f"{env}-s{seed}"
     config = TRPOConfig(**{"min_steps": MIN_STEPS, **SETTINGS.get(env, {})})
-    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").exists() else []
-    while not rows or int(rows[-1]["env_steps"]) < steps:
-        done = int(rows[-1]["env_steps"]) if rows else 0
-        latest = max(1, int(rows[-1]["env_steps_iteration"])) if rows else MIN_STEPS
-        iterations = len(rows) + min(CHUNK, max(1, -(-(steps - done) // latest)))
-        train(TrainConfig(task=f"gym:{env}", algo="trpo", iterations=iterations, seed=seed, out=out,
-                          algo_config=config), console=Console(file=io.StringIO()))
-        rows = read_metrics(out / "metrics.csv")
+    rows = train_to_steps(f"gym:{env}", config, seed, runs / f"{env}-s{seed}", steps, MIN_STEPS, CHUNK)
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
 

@@ -17,10 +17,10 @@ from pathlib import Path
 
 from rich.console import Console
 
-from _page import emit
+from _page import emit, train_to_steps
 
 from policysearch.config import RenderConfig, TRPOConfig
-from policysearch.run import TrainConfig, read_metrics, render, train
+from policysearch.run import render
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ("swimmer", "hopper", "walker")
@@ -43,15 +43,7 @@ def run(runs: Path, task: str, name: str, seed: int, steps: int, console: Consol
     from policysearch import tasks
 
     cfg, per_iteration = variant(name, tasks.make(task).T)
-    out = runs / f"{task}-{name}-s{seed}"
-    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").exists() else []
-    while not rows or int(rows[-1]["env_steps"]) < steps:
-        done = int(rows[-1]["env_steps"]) if rows else 0
-        latest = max(1, int(rows[-1]["env_steps_iteration"])) if rows else per_iteration
-        iterations = len(rows) + max(1, -(-(steps - done) // latest))
-        train(TrainConfig(task=task, algo="trpo", iterations=iterations, seed=seed, out=out, algo_config=cfg),
-              console=Console(file=io.StringIO()))
-        rows = read_metrics(out / "metrics.csv")
+    rows = train_to_steps(task, cfg, seed, runs / f"{task}-{name}-s{seed}", steps, per_iteration)
     console.print(f"{task} {name} seed {seed}: {len(rows)} iterations, {rows[-1]['env_steps']} steps")
     return rows
 
