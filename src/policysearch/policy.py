@@ -82,7 +82,7 @@ _HOST_ACTIVATIONS = {"softplus": lambda z: np.logaddexp(z, 0.0), "relu": lambda 
 def host_mean(config: PolicyConfig, params: PolicyParams):
     """`mean` as a NumPy function o [..., dO] -> mu [..., dU], for the sampler's one call per
     time step on a few rollouts, where XLA's dispatch costs more than the arithmetic
-    (docs/design.md, "trpo sampling"). Same maths; equal to `mean` to rounding."""
+    (docs/design.md, "The sampler's policy in NumPy"). Same maths; equal to `mean` to rounding."""
     layers = [(np.asarray(l.weight), np.asarray(l.bias)) for l in network(config, params).layers]
     act = _HOST_ACTIVATIONS[config.activation]
     shift, scale = np.asarray(params.obs_mean), np.asarray(params.obs_std)

@@ -64,7 +64,7 @@ class Forward:
             self.state_range = getattr(env, "_healthy_state_range", None)
 
     def before(self, datas):
-        return stack(datas, "qpos")[:, 0]
+        return np.array([d.qpos[0] for d in datas])  # the root's x, not the whole qpos
 
     def healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """[B] bool: z and the torso angle in range (Hopper: also every other coordinate)."""
