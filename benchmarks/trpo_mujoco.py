@@ -36,7 +36,7 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 # steps an iteration, 125 updates in 1M (test return 313 +- 16 over 3 seeds; seed 0: 329 -> 351).
 ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
 SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO,
-            "Swimmer-v5": {"gamma": 0.9999, "samples": 2, "min_steps": 0, **ZOO}}
+            "Swimmer-v5": {"gamma": 0.9999, **ZOO}}
 
 
 CHUNK = 50  # the most iterations added between two looks at the step count
@@ -46,7 +46,7 @@ def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[d
     """One run to `steps` environment steps: iterations are added (the run resumes) in chunks
     sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
     a time, until it has them. A run that already has them is read, not trained."""
-    config = TRPOConfig(**{"min_steps": MIN_STEPS, **SETTINGS.get(env, {})})
+    config = TRPOConfig(**{"samples": 2, "iteration_steps": MIN_STEPS, **SETTINGS.get(env, {})})
     rows = train_to_steps(f"gym:{env}", config, seed, runs / f"{env}-s{seed}", steps, MIN_STEPS, CHUNK)
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
@@ -78,7 +78,7 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
     """The markdown table of the runs (made or reused) at the budget, against the targets; with
     img, also a GIF there of each env's gait (the best seed's last checkpoint, the mean action)."""
     lines = [f"`python benchmarks/trpo_mujoco.py --steps {steps} --seeds {' '.join(map(str, seeds))}`: "
-             f"`--trpo.min-steps {MIN_STEPS}`, defaults otherwise"
+             f"`--trpo.samples 2 --trpo.iteration-steps {MIN_STEPS}`, defaults otherwise"
              + "".join(f"; {env}: " + ", ".join(f"`--trpo.{k.replace('_', '-')} {v:g}`" for k, v in kw.items())
                        for env, kw in SETTINGS.items() if env in envs)
              + ". **Test return**: the last checkpoint (the first iteration at or past the budget), its mean "

@@ -69,7 +69,7 @@ def sampler_rate(task, steps: int, envs: int, threads: int, kernel) -> float:
     """Valid environment steps per second of trpo's collect (single path) on `envs` rollouts,
     stepped by the batched kernel (None: by Gymnasium's step)."""
     task.__dict__["kernel"] = kernel
-    config = TRPOConfig(samples=envs, min_steps=MIN_STEPS)
+    config = TRPOConfig(samples=envs, iteration_steps=MIN_STEPS)
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     sampler = make_sampler(SamplerConfig(threads=threads))
     trpo.collect(config, task, state, sampler, jax.random.PRNGKey(1))  # make the envs
@@ -92,7 +92,7 @@ def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8,
     share is against the faster floor of its own round."""
     task = tasks.make(f"gym:{env_id}")
     fs = int(task.env.frame_skip)
-    config = TRPOConfig(samples=envs, min_steps=MIN_STEPS)
+    config = TRPOConfig(samples=envs, iteration_steps=MIN_STEPS)
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     trunks = trpo._trajectories(config, task, state, make_sampler(SamplerConfig()), jax.random.PRNGKey(1), True)[0]
     kernel = task.kernel

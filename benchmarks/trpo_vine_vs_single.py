@@ -24,15 +24,14 @@ from policysearch.run import render
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ("swimmer", "hopper", "walker")
-MIN_STEPS = 2000  # single path: steps per iteration
+MIN_STEPS = 2000  # single path: steps per iteration, at least (whole episodes)
 
 
 def variant(name: str, task_T: int) -> tuple[TRPOConfig, int]:
     """(config, environment steps per iteration, roughly) of a variant."""
-    if name == "single":
-        cfg = TRPOConfig(min_steps=MIN_STEPS)
-        round_steps = cfg.samples * task_T  # the task suite never terminates a rollout early
-        return cfg, -(-MIN_STEPS // round_steps) * round_steps
+    if name == "single":  # whole episodes (the task suite's metrics need the full horizon), one round
+        cfg = TRPOConfig(samples=-(-MIN_STEPS // task_T))
+        return cfg, cfg.samples * task_T  # the task suite never terminates a rollout early
     cfg = TRPOConfig(rollouts="vine")
     return cfg, cfg.samples * task_T + cfg.vine_states * cfg.vine_actions * cfg.vine_horizon
 

@@ -167,3 +167,59 @@ def test_a_rowwise_policy_sees_only_the_running_rows_and_samples_the_same():
     np.testing.assert_allclose(a.X, b.X, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(a.valid, b.valid)
     np.testing.assert_allclose(a.rewards, b.rewards, rtol=1e-12, atol=1e-12)
+
+
+def test_a_step_budget_cuts_the_running_rollouts_at_exactly_that_many_steps():
+    """The sampler's budget: the rollouts are the unbudgeted ones up to the cut, the cut ones
+    are neither done nor diverged, and `final` is the observation their last action reached."""
+    task = tasks.make("gym:Hopper-v5")
+    conds = [task.condition(j) for j in range(4)]
+    shaky = lambda t, x, noise: 0.5 * noise  # noqa: E731  (hoppers that fall at different times)
+    noise = unit_noise(jax.random.PRNGKey(0), (4, 1, task.T, task.dU))
+    full = LockstepSampler().sample(task, shaky, conds, 1, None, noise=noise)
+    lengths = full.valid.sum(-1)[:, 0]
+    budget = int(lengths.sum()) - int(lengths.max()) // 2  # runs out before the longest episode ends
+    cut = LockstepSampler().sample(task, shaky, conds, 1, None, noise=noise, budget=budget)
+    assert int(cut.valid.sum()) == budget
+    v = cut.valid
+    assert np.all(full.valid[v])  # a prefix of every rollout
+    np.testing.assert_array_equal(cut.X[v], full.X[v])
+    np.testing.assert_array_equal(cut.U[v], full.U[v])
+    np.testing.assert_array_equal(cut.rewards[v], full.rewards[v])
+    was_cut = cut.valid.sum(-1)[:, 0] < lengths
+    assert was_cut.any() and not cut.done[was_cut, 0].any() and not cut.diverged.any()
+    np.testing.assert_array_equal(cut.done[~was_cut], full.done[~was_cut])
+    for m in np.flatnonzero(was_cut):
+        np.testing.assert_array_equal(cut.final[m, 0], full.X[m, 0, cut.valid[m, 0].sum()])
+    with pytest.raises(ValueError, match="budget must be a positive number of steps"):
+        LockstepSampler().sample(task, shaky, conds, 1, None, noise=noise, budget=0)
+
+
+def test_iteration_steps_gives_exactly_that_many_steps_and_reports_whole_episodes_only():
+    task = tasks.make(PENDULUM)
+    config = TRPOConfig(samples=2, iteration_steps=300, vf_epochs=1, init_log_std=-3.0)
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    batch = trpo.collect(config, task, state, LockstepSampler(), jax.random.PRNGKey(1))
+    assert int(batch.trunks.valid.sum()) == 300
+    new, metrics = trpo.step(config, task, state, batch)
+    assert metrics["env_steps_iteration"] == 300 and int(new.env_steps) == 300
+    whole = batch.trunks.done[:, 0]
+    assert whole.any() and not whole.all()  # the round ends with rollouts cut, not terminated
+    assert metrics["episode_length"] == pytest.approx(batch.trunks.valid[whole, 0].sum(-1).mean())
+
+
+def test_the_update_does_not_depend_on_the_scale_of_the_rewards():
+    """With normalize_reward the value function learns returns divided by their running std:
+    rewards 100 times larger give the same policy and value function (to rounding)."""
+    task = tasks.make(PENDULUM)
+    config = TRPOConfig(samples=4, vf_epochs=2)
+    state = trpo.init(config, task, jax.random.PRNGKey(0))
+    batch = trpo.collect(config, task, state, LockstepSampler(), jax.random.PRNGKey(1))
+    a, _ = trpo.step(config, task, state, batch)
+    big = batch._replace(trunks=batch.trunks._replace(rewards=100.0 * batch.trunks.rewards))
+    b, _ = trpo.step(config, task, state, big)
+    for x, y in zip(jax.tree.leaves((a.policy, a.value)), jax.tree.leaves((b.policy, b.value))):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-8)
+    assert float(b.ret_var) == pytest.approx(1e4 * float(a.ret_var))
+    R = trpo.discounted_sums(np.array([[1.0, 2.0, 3.0]]), 0.5)
+    np.testing.assert_allclose(R, [[1.0, 2.5, 4.25]])

@@ -116,6 +116,14 @@ def test_gae_matches_a_hand_computation():
     d2t = 3.0 + g * 1.5 - 1.5
     np.testing.assert_allclose(adv_t[0, 2], d2t, rtol=1e-12)
     np.testing.assert_allclose(adv_t[0, 0], d0 + g * lam * (d1 + g * lam * d2t), rtol=1e-12)
+    # cut with the state after the last action observed: bootstrapped with its value (4.0)
+    adv_e, _ = trpo.gae(r, v, valid, jnp.array([False]), g, lam, end_values=jnp.array([4.0]))
+    d2e = 3.0 + g * 4.0 - 1.5
+    np.testing.assert_allclose(adv_e[0], [d0 + g * lam * (d1 + g * lam * d2e), d1 + g * lam * d2e, d2e, 0.0],
+                               rtol=1e-12)
+    # ... but a terminated rollout ignores it
+    adv_z, _ = trpo.gae(r, v, valid, jnp.array([True]), g, lam, end_values=jnp.array([4.0]))
+    np.testing.assert_allclose(adv_z, adv, rtol=1e-12)
     # lam = 1, gamma = 1 and V = 0: the advantage is the return to go
     adv1, _ = trpo.gae(r, jnp.zeros_like(v), valid, jnp.array([True]), 1.0, 1.0)
     np.testing.assert_allclose(adv1[0], [6.0, 5.0, 3.0, 0.0])

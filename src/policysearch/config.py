@@ -248,9 +248,11 @@ class TRPOConfig:
 
     rollouts: Literal["single", "vine"] = "single"
     samples: int = 8  # trajectories sampled together (in lockstep); vine: the trunks the rollout set is drawn from
-    # more rounds until the iteration holds this many steps (0: one round); a later round runs
-    # enough trajectories in lockstep to reach it at the mean length so far (at least `samples`)
-    min_steps: int = 0
+    # steps per iteration (0: one round of `samples` whole episodes). Rounds of trajectories run
+    # until the iteration holds exactly this many: a later round runs as many in lockstep as reach
+    # it at the mean length so far (at least `samples`), and the rollouts still running when it is
+    # reached are cut there and bootstrapped with the value function
+    iteration_steps: int = 0
     width: int = 64  # hidden units per layer, policy and value function
     depth: int = 2  # hidden layers
     activation: Literal["softplus", "relu", "tanh"] = "tanh"
@@ -265,6 +267,9 @@ class TRPOConfig:
     vf_batch: int = 128  # ... its minibatch size
     vf_lr: float = 1e-3  # ... its learning rate
     normalize_obs: bool = True  # whiten observations with the statistics of every batch so far
+    # divide rewards by the running std of the discounted return (the value function learns the
+    # scaled returns; the reported returns are the task's own)
+    normalize_reward: bool = True
     vine_states: int = 128  # vine: states in the rollout set per iteration (measured: docs/design.md, "trpo")
     vine_actions: int = 2  # vine: K actions tried at each, one branch each (common random numbers)
     vine_horizon: int = 10  # vine: steps of a branch, then the value function (at most the task's T - 1)
@@ -275,7 +280,7 @@ class TRPOConfig:
         _check_types("trpo.", self)
         _check("trpo.", self, [
             ("samples", 1 <= self.samples <= 4096, "in [1, 4096]"),
-            ("min_steps", 0 <= self.min_steps <= 10_000_000, "in [0, 10000000]"),
+            ("iteration_steps", 0 <= self.iteration_steps <= 10_000_000, "in [0, 10000000]"),
             ("width", self.width >= 1, ">= 1"),
             ("depth", self.depth >= 0, ">= 0"),
             ("max_kl", self.max_kl > 0, "> 0"),

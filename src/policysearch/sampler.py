@@ -105,6 +105,9 @@ class Trajectories(NamedTuple):
     rewards: np.ndarray | None = None  # [M, N, H] Gymnasium's reward of U[..., k] in X[..., k]; None: a cost task
     done: np.ndarray | None = None  # [M, N] bool: terminated by the task (never for the project's tasks)
     valid: np.ndarray | None = None  # [M, N, H] bool: the rollout was running at step k (see above)
+    # [M, N, dX] Gymnasium tasks: the observation after each rollout's last action, the state a
+    # rollout cut by the horizon or the step budget is bootstrapped from (None: the project's tasks)
+    final: np.ndarray | None = None
 
     @property
     def num_rollouts(self) -> int:
@@ -136,14 +139,16 @@ class Sampler(Protocol):
     def sample(
         self, task: Task | GymTask, policy: Policy, conditions: Sequence[Condition | GymCondition], n: int,
         key: jax.Array | None, record: bool = False, *, start: np.ndarray | None = None, start_t: int = 0,
-        horizon: int | None = None, noise: np.ndarray | None = None,
+        horizon: int | None = None, noise: np.ndarray | None = None, budget: int | None = None,
     ) -> Trajectories:
         """n rollouts per condition; record=True also keeps MuJoCo's full physics state per step.
 
         start [M, n, nstate]: RECORD_SPEC states to start from instead of the conditions' initial
         states (the conditions still give goals and, for the project's tasks, the state function);
         start_t: the time index of the first step; horizon: steps to run (default T - start_t);
-        noise [M, n, horizon, dU]: the unit action noise (default: drawn from key).
+        noise [M, n, horizon, dU]: the unit action noise (default: drawn from key);
+        budget: the most valid steps of all rollouts together: at the step where it runs out,
+        the rollouts past it stop (a cut, like the horizon's: not `done`).
         """
 
 
@@ -230,8 +235,11 @@ class LockstepSampler:
         return pool[:count]
 
     def sample(self, task, policy, conditions, n, key, record=False, *, start=None, start_t=0, horizon=None,
-               noise=None) -> Trajectories:
+               noise=None, budget=None) -> Trajectories:
         _check_counts(task, conditions, n, start_t)
+        if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, np.integer))
+                                   or budget < 1):
+            raise ValueError(f"budget must be a positive number of steps or None, got {budget!r}")
         M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
         if hasattr(policy, "check"):
             policy.check(M, T, dX, dU)
@@ -321,13 +329,18 @@ class LockstepSampler:
             return None
 
         x = read_state()
+        taken = 0  # steps taken by all rollouts together (for the budget)
         for k in range(H):
             ok = np.all(np.isfinite(x), -1) & np.all(np.abs(x) < task.max_abs_state, -1)
             diverged |= (alive | ended) & ~ok
             alive &= ok
             X[:, :, k] = np.where((alive | (ended & ok))[..., None], x, X[:, :, max(k - 1, 0)])
             ended[:] = False
+            if budget is not None and taken + alive.sum() > budget:  # the budget ends at this step:
+                cut = np.flatnonzero(alive)[budget - taken:]  # the rollouts past it stop here, holding
+                alive.flat[cut] = False  # the state their last action reached
             valid[:, :, k] = alive
+            taken += int(alive.sum())
             if record:
                 read_physics(k)
             if not alive.any():  # every rollout has stopped: hold the states, no more policy calls
@@ -374,7 +387,7 @@ class LockstepSampler:
             if k < H - 1:
                 x = read_state()
         done &= ~diverged  # an instability that also trips the task's termination is a divergence
-        return Trajectories(X, U, diverged, physics, rewards, done, valid)
+        return Trajectories(X, U, diverged, physics, rewards, done, valid, obs.copy() if gym else None)
 
 
 def unit_noise(key, shape: tuple[int, ...]) -> np.ndarray:

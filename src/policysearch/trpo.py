@@ -110,15 +110,18 @@ def line_search(surrogate: Callable[[Array], Array], kl_fn: Callable[[Array], Ar
                         jnp.where(accepted, f[first] - f0, 0.0), jnp.where(accepted, kl[first], 0.0))
 
 
-def gae(rewards: Array, values: Array, valid: Array, terminated: Array, gamma: float, lam: float) -> tuple[Array, Array]:
+def gae(rewards: Array, values: Array, valid: Array, terminated: Array, gamma: float, lam: float,
+        end_values: Array | None = None) -> tuple[Array, Array]:
     """Generalized advantage estimates and value targets over rollouts of H steps.
 
     Args:
       rewards [N, H]: reward of the action at step k; values [N, H]: V(x_k);
       valid [N, H] bool: step k was taken (a prefix of each row);
       terminated [N] bool: the rollout ended in a terminal state (its value after the last
-        valid step is 0); otherwise it was cut by the horizon and is bootstrapped with V at
-        its last valid state (the state after the last action is not observed).
+        valid step is 0); otherwise it was cut (by the horizon or a step budget) and is
+        bootstrapped with end_values;
+      end_values [N]: V of the state each rollout's last action reached (None: V at its last
+        valid state, for when that state was not observed).
     Returns:
       (advantages, returns) [N, H]: A_k = sum_j (gamma lam)^j delta_{k+j} with
       delta_k = r_k + gamma V(x_{k+1}) - V(x_k), and returns = A + V; 0 where not valid.
@@ -126,7 +129,8 @@ def gae(rewards: Array, values: Array, valid: Array, terminated: Array, gamma: f
     valid = valid.astype(bool)
     next_valid = jnp.concatenate([valid[:, 1:], jnp.zeros_like(valid[:, :1])], axis=1)
     next_values = jnp.concatenate([values[:, 1:], jnp.zeros_like(values[:, :1])], axis=1)
-    end_value = jnp.where(terminated[:, None], 0.0, values)  # after the last valid step
+    after = values if end_values is None else jnp.broadcast_to(end_values[:, None], values.shape)
+    end_value = jnp.where(terminated[:, None], 0.0, after)  # after the last valid step
     v_next = jnp.where(next_valid, next_values, end_value)
     delta = jnp.where(valid, rewards + gamma * v_next - values, 0.0)
 

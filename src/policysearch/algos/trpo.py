@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import scipy.signal
 from jax.flatten_util import ravel_pytree
 
 from policysearch import costs, trpo
@@ -70,6 +71,9 @@ class State(NamedTuple):
     obs_count: jax.Array  # [] float, observations in the running statistics
     obs_mean: jax.Array  # [dO]
     obs_var: jax.Array  # [dO]
+    ret_count: jax.Array  # [] float, steps in the running statistics of the discounted return
+    ret_mean: jax.Array  # [] its mean
+    ret_var: jax.Array  # [] its variance (rewards are divided by its square root)
 
 
 class Batch(NamedTuple):
@@ -105,7 +109,8 @@ def init(config: Config, task, key: jax.Array) -> State:
     value = pol.init(net, task.dO, 1, k_val, 1.0)
     vf_opt = optax.adam(config.vf_lr).init(value.net)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), params, value, vf_opt,
-                 jnp.asarray(0.0), jnp.zeros(task.dO), jnp.ones(task.dO))
+                 jnp.asarray(0.0), jnp.zeros(task.dO), jnp.ones(task.dO), jnp.asarray(0.0), jnp.asarray(0.0),
+                 jnp.asarray(1.0))
 
 
 def policy(config: Config, state: State, task) -> NetworkPolicy:
@@ -142,22 +147,24 @@ MAX_ROUND = 128  # the most trajectories one round runs in lockstep
 
 
 def _trajectories(config: Config, task, state: State, sampler: Sampler, key, record: bool):
-    """Rounds of trajectories in lockstep until they hold `min_steps` valid steps (at least one
-    round): `samples` in the first, then as many as reach `min_steps` at the mean length so far
-    (at least `samples`, at most MAX_ROUND), so that short episodes (a falling hopper) keep the
-    batch full rather than running many rounds of a few live rollouts.
-    Returns (trajectories [B, 1, T, ...], their conditions)."""
+    """Rounds of trajectories in lockstep: `samples` in the first; with `iteration_steps` set,
+    more until the iteration holds exactly that many steps, each later round running as many as
+    reach it at the mean length so far (at least `samples`, at most MAX_ROUND), so that short
+    episodes (a falling hopper) keep the batch full rather than running many rounds of a few live
+    rollouts. Every round stops when the steps are reached (the sampler's budget), cutting the
+    rollouts still running. Returns (trajectories [B, 1, T, ...], their conditions)."""
     parts, conds, steps, r = [], [], 0, 0
     first = int(state.samples)  # trajectories so far: every one gets its own reset seed
     net = policy(config, state, task)
-    count = config.samples
-    while r == 0 or steps < config.min_steps:
+    count, goal = config.samples, config.iteration_steps
+    while r == 0 or steps < goal:
         if r > 0:
             mean_length = max(steps / len(conds), 1.0)
-            count = int(np.clip(np.ceil((config.min_steps - steps) / mean_length), config.samples,
+            count = int(np.clip(np.ceil((goal - steps) / mean_length), config.samples,
                                 max(MAX_ROUND, config.samples)))
         c = _conditions(task, first + len(conds), count)
-        traj = sampler.sample(task, net, c, 1, jax.random.fold_in(key, r), record=record)
+        traj = sampler.sample(task, net, c, 1, jax.random.fold_in(key, r), record=record,
+                              budget=goal - steps if goal else None)
         parts.append(traj)
         conds += c
         steps += int(traj.valid.sum())
@@ -166,7 +173,7 @@ def _trajectories(config: Config, task, state: State, sampler: Sampler, key, rec
 
 
 def collect(config: Config, task, state: State, sampler: Sampler, key: jax.Array):
-    """Single path: trajectories of the policy in rounds until `min_steps` (`_trajectories`). Vine:
+    """Single path: trajectories of the policy in rounds until `iteration_steps` (`_trajectories`). Vine:
     the trunks (the same), the rollout set and its branch rollouts, all branches in one batch."""
     k_trunk, k_set, k_act, k_branch = jax.random.split(key, 4)
     if config.rollouts == "single":
@@ -323,6 +330,12 @@ def _merge_stats(count, mean, var, obs: np.ndarray):
     return total, new_mean, new_var
 
 
+def discounted_sums(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """R_k = sum_{j <= k} gamma^(k - j) r_j along each row of rewards [B, H] (the running
+    discounted return from the episode's start, whose spread scales the rewards)."""
+    return scipy.signal.lfilter([1.0], [1.0, -gamma], np.asarray(rewards, np.float64), axis=-1)
+
+
 def _episode_stats(rewards: np.ndarray, valid: np.ndarray, keep: np.ndarray) -> tuple[float, float, float]:
     """Mean and std of the undiscounted returns and the mean length of the rollouts kept [B]."""
     ret = np.sum(np.where(valid, rewards, 0.0), -1)[keep]
@@ -378,17 +391,31 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
     v = np.zeros((B, H))
     v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:n_valid]
+    end_v = None  # V of the state after each rollout's last action, where it was observed
+    if traj.final is not None:
+        end_v = np.asarray(_values(net, value, jnp.asarray(_pad_to(np.asarray(observe(jnp.asarray(traj.final[:, 0]))),
+                                                                    _bucket(B)))))[:B]
+        end_v = np.where(np.isfinite(end_v), end_v, 0.0)
+    # the rewards the value function learns: divided by the running std of the discounted return
+    r_count, r_mean, r_var = float(state.ret_count), float(state.ret_mean), float(state.ret_var)
+    scale = 1.0
+    if config.normalize_reward:
+        r_count, r_mean, r_var = _merge_stats(r_count, np.asarray(r_mean), np.asarray(r_var),
+                                              discounted_sums(np.where(valid, rewards, 0.0), config.gamma)[valid][:, None])
+        r_mean, r_var = float(np.squeeze(r_mean)), float(np.squeeze(r_var))
+        scale = 1.0 / np.sqrt(r_var + 1e-8)
     Bp = _bucket(B)  # rows padded too, for GAE's compiled scan
     grow = lambda a: _pad_to(a, Bp)  # noqa: E731
-    adv, ret = trpo.gae(jnp.asarray(grow(rewards)), jnp.asarray(grow(v)), jnp.asarray(grow(valid)),
-                        jnp.asarray(grow(terminated)), config.gamma, config.gae_lambda)
+    adv, ret = trpo.gae(jnp.asarray(grow(rewards * scale)), jnp.asarray(grow(v)), jnp.asarray(grow(valid)),
+                        jnp.asarray(grow(terminated)), config.gamma, config.gae_lambda,
+                        None if end_v is None else jnp.asarray(grow(end_v)))
     adv, ret = np.asarray(adv)[:B], np.asarray(ret)[:B]
     flat_ret = jnp.asarray(pad(ret[rows, cols]))
     if vine:
         # Q of each branch: its H rewards, then the value function at its last state (0 after a
         # termination), so that a branch sees past its own horizon.
         tail = np.asarray(_values(net, value, jnp.asarray(batch.end_obs)))
-        q = np.asarray(batch.q) + config.gamma ** config.vine_horizon * np.where(batch.end_alive, tail, 0.0)
+        q = np.asarray(batch.q) * scale + config.gamma ** config.vine_horizon * np.where(batch.end_alive, tail, 0.0)
         ok_states = np.all(np.isfinite(q), -1)
         if not ok_states.all():
             events.append(f"trpo:diverged_branches={int((~ok_states).sum())}")
@@ -421,10 +448,14 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         events.append("trpo:nonfinite_step")
         new = params
         stats.update(kl=0.0, line_search_ok=0.0, step_fraction=0.0, surrogate_gain=0.0)
-    ret_mean, ret_std, length = _episode_stats(rewards, traj.valid[:, 0], keep)
+    # the reported returns and metrics: of whole episodes (terminated or run to the horizon),
+    # not of those cut by iteration_steps (all kept rollouts if every one was cut)
+    whole = keep & (terminated | (traj.valid[:, 0].sum(-1) == H))
+    report = whole if whole.any() else keep
+    ret_mean, ret_std, length = _episode_stats(rewards, traj.valid[:, 0], report)
     metric = ret_mean
     if not isinstance(task, GymTask):  # the task suite: its own metric
-        per = [task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds) if keep[m]]
+        per = [task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds) if report[m]]
         metric = nanmean(np.concatenate(per)) if per else float("nan")
     branch = metrics.get("branch_steps", 0)
     steps_now = int(traj.valid.sum()) + branch
@@ -435,7 +466,8 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     })
     state = state._replace(iteration=state.iteration + 1, key=key, samples=state.samples + M,
                            env_steps=state.env_steps + steps_now, policy=new, value=value,
-                           obs_count=jnp.asarray(count), obs_mean=jnp.asarray(mean), obs_var=jnp.asarray(var))
+                           obs_count=jnp.asarray(count), obs_mean=jnp.asarray(mean), obs_var=jnp.asarray(var),
+                           ret_count=jnp.asarray(r_count), ret_mean=jnp.asarray(r_mean), ret_var=jnp.asarray(r_var))
     return state, metrics
 
 
@@ -480,7 +512,7 @@ def curves(config: Config, task) -> list[Curve]:
 def memory_bytes(config: Config, task) -> int:
     """An iteration's arrays: the trajectories (and branches) with their physics states."""
     per_step = 8 * (2 * task.dX + 2 * task.dU + 64)
-    steps = config.samples * task.T + config.min_steps
+    steps = config.samples * task.T + config.iteration_steps
     if config.rollouts == "vine":
         steps += config.vine_states * config.vine_actions * config.vine_horizon
     return int(steps * per_step * 4)
