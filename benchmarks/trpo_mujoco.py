@@ -31,9 +31,11 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 # Per env, where they differ from the defaults. Hopper and Walker2d: the RL zoo's settings for
 # sb3-contrib's TRPO on Hopper, in our terms (target KL 0.04, 25 CG steps, 20 critic epochs);
 # Walker2d-v5 seed 0 went from 1702 to 3992 (test return at 1M) with them. Swimmer: the zoo's
-# discount 0.9999 (with 0.99 it stalls near 120) and 2 trajectories (2000 steps) per iteration,
-# as the zoo's 2 x 1024-step updates: a swimmer never terminates, so 8 trajectories were 8000
-# steps an iteration, 125 updates in 1M (test return 313 +- 16 over 3 seeds; seed 0: 329 -> 351).
+# discount 0.9999 as well (with 0.99 it stalls near 120). docs/design.md has the measurements.
+# Every env: 2 trajectories in lockstep and exactly 2048 steps per update (the zoo's 2
+# environments x 1024 steps; the last rollouts are cut), and the mean action evaluated every 25
+# updates (about 20 times per 1M steps; it costs as much as sampling).
+COMMON = {"samples": 2, "iteration_steps": MIN_STEPS, "eval_every": 25}
 ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
 SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO,
             "Swimmer-v5": {"gamma": 0.9999, **ZOO}}
@@ -46,7 +48,7 @@ def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[d
     """One run to `steps` environment steps: iterations are added (the run resumes) in chunks
     sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
     a time, until it has them. A run that already has them is read, not trained."""
-    config = TRPOConfig(**{"samples": 2, "iteration_steps": MIN_STEPS, **SETTINGS.get(env, {})})
+    config = TRPOConfig(**{**COMMON, **SETTINGS.get(env, {})})
     rows = train_to_steps(f"gym:{env}", config, seed, runs / f"{env}-s{seed}", steps, MIN_STEPS, CHUNK)
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
@@ -78,13 +80,13 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
     """The markdown table of the runs (made or reused) at the budget, against the targets; with
     img, also a GIF there of each env's gait (the best seed's last checkpoint, the mean action)."""
     lines = [f"`python benchmarks/trpo_mujoco.py --steps {steps} --seeds {' '.join(map(str, seeds))}`: "
-             f"`--trpo.samples 2 --trpo.iteration-steps {MIN_STEPS}`, defaults otherwise"
+             "`--trpo.samples 2 --trpo.iteration-steps 2048 --trpo.eval-every 25`, defaults otherwise"
              + "".join(f"; {env}: " + ", ".join(f"`--trpo.{k.replace('_', '-')} {v:g}`" for k, v in kw.items())
                        for env, kw in SETTINGS.items() if env in envs)
              + ". **Test return**: the last checkpoint (the first iteration at or past the budget), its mean "
              "action, averaged over the 4 test reset seeds; mean +- standard deviation over the training seeds, "
              "then each seed. The target is judged on that mean, as the published figures are means over seeds. "
-             "In-run: the last evaluation during training (every 10 iterations, one training episode), median "
+             "In-run: the last evaluation during training (every 25 iterations, one training episode), median "
              "over seeds; sampled: the mean return of the last iteration's episodes, with the policy's noise.", "",
              "| env | target | test return | per seed | in-run (median) | sampled (median) | wall s per run | met |",
              "|---|---:|---:|---|---:|---:|---:|---|"]

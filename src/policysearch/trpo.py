@@ -110,6 +110,7 @@ def line_search(surrogate: Callable[[Array], Array], kl_fn: Callable[[Array], Ar
                         jnp.where(accepted, f[first] - f0, 0.0), jnp.where(accepted, kl[first], 0.0))
 
 
+@jax.jit  # (un-jitted, its scan was traced and compiled again on every call: 0.18 s each)
 def gae(rewards: Array, values: Array, valid: Array, terminated: Array, gamma: float, lam: float,
         end_values: Array | None = None) -> tuple[Array, Array]:
     """Generalized advantage estimates and value targets over rollouts of H steps.

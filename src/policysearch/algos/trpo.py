@@ -431,7 +431,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         new, stats = _policy_step(net, params, flat_obs, flat_act, jnp.asarray(pad(a)), jnp.asarray(w),
                                   config.max_kl, config.cg_iters, config.cg_damping, config.backtracks, False)
     # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
-    vf_steps = _bucket(config.vf_epochs * max(1, -(-n_valid // config.vf_batch)))
+    vf_steps = config.vf_epochs * max(1, -(-size // config.vf_batch))  # epochs over the padded batch (few shapes)
     vf_loss = float("nan")
     if config.vf_epochs > 0 and n_valid > 0:
         fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, flat_ret, jnp.asarray(w), k_vf,
