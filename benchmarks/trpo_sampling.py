@@ -1,7 +1,9 @@
 """Environment steps per second of trpo's sampling against the raw `mj_step` floor.
 
-The sampler rows are what `trpo` pays per iteration: `n` Gymnasium environments in lockstep,
-one batched policy call per step, the physics, then the observations, rewards and
+The sampler rows are what `trpo` pays per iteration, with benchmarks/trpo_mujoco.py's
+settings: 2048 steps an iteration in rounds of Gymnasium environments in lockstep (2 first, then
+as many as the episode length so far asks for, the last rollouts cut at the 2048th step), one
+batched policy call per step, the physics, then the observations, rewards and
 terminations (by Gymnasium's own `step`, or by the batched kernel of
 `policysearch.tasks.gym_vector`), on 1 or more threads. Rollouts that terminate early end
 (a fresh policy's hopper falls within a few dozen steps), as in training.
@@ -12,7 +14,7 @@ the sampler made (each saved state and its action, only the mj_step timed), and 
 rollout stepped from the reset state with a constant control. The share is against the
 faster of the two. Prints a table; docs/benchmarks.md has the figures of this machine.
 
-    python benchmarks/trpo_sampling.py [--env Hopper-v5] [--steps 20000] [--envs 8]
+    python benchmarks/trpo_sampling.py [--env Hopper-v5] [--steps 20000] [--envs 2]
     python benchmarks/trpo_sampling.py --write docs/benchmarks.md   # refresh that section only
 """
 
@@ -85,7 +87,7 @@ def sampler_rate(task, steps: int, envs: int, threads: int, kernel) -> float:
 ROUNDS = 3  # the machine's speed drifts: each round measures the floors and every row back to back
 
 
-def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8,
+def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 2,
             rounds: int = ROUNDS) -> tuple[str, list[tuple[str, str, str]], int]:
     """(title, rows of (what, median steps/s, median share of its round's floor), the best
     1-thread share in %). Each round measures both floors and then every sampler row; a row's
@@ -96,7 +98,7 @@ def measure(env_id: str = "Hopper-v5", steps: int = 20000, envs: int = 8,
     state = trpo.init(config, task, jax.random.PRNGKey(0))
     trunks = trpo._trajectories(config, task, state, make_sampler(SamplerConfig()), jax.random.PRNGKey(1), True)[0]
     kernel = task.kernel
-    variants = [(f"trpo collect, {label}: {envs} envs in lockstep, batched policy, {threads} thread(s)", use, threads)
+    variants = [(f"trpo collect, {label}: rounds from {envs} envs in lockstep, batched policy, {threads} thread(s)", use, threads)
                 for label, use, threads in (("Gymnasium's step", False, 1), ("batched kernel", True, 1),
                                             ("batched kernel", True, 2)) if not (use and kernel is None)]
     names = ["floor (a): mj_step replaying the sampler's transitions",
@@ -150,7 +152,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
     p.add_argument("--steps", type=int, default=20000)
-    p.add_argument("--envs", type=int, default=8)
+    p.add_argument("--envs", type=int, default=2, help="trajectories in the first round (trpo.samples)")
     p.add_argument("--write", metavar="PATH", help="replace the 'trpo sampling' section of this markdown file "
                    "(docs/benchmarks.md; Hopper-v5 and the defaults)")
     args = p.parse_args()

@@ -113,6 +113,7 @@ def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters()
     old = trpo.policy(config, state, task).mean(obs)
     np.testing.assert_allclose(trpo.policy(config, new, task).mean(obs), old, atol=1e-9)
     assert int(new.iteration) == 1
+    assert np.isfinite(float(new.ret_var)) and float(new.ret_var) > 0  # the NaN did not reach the reward scale
 
 
 def test_a_vine_longer_than_the_horizon_is_refused_in_one_line():

@@ -393,16 +393,17 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:n_valid]
     end_v = None  # V of the state after each rollout's last action, where it was observed
     if traj.final is not None:
-        end_v = np.asarray(_values(net, value, jnp.asarray(_pad_to(np.asarray(observe(jnp.asarray(traj.final[:, 0]))),
-                                                                    _bucket(B)))))[:B]
+        final_obs = np.asarray(observe(jnp.asarray(traj.final[:, 0])))
+        end_v = np.asarray(_values(net, value, jnp.asarray(_pad_to(final_obs, _bucket(B)))))[:B]
         end_v = np.where(np.isfinite(end_v), end_v, 0.0)
     # the rewards the value function learns: divided by the running std of the discounted return
     r_count, r_mean, r_var = float(state.ret_count), float(state.ret_mean), float(state.ret_var)
     scale = 1.0
     if config.normalize_reward:
-        r_count, r_mean, r_var = _merge_stats(r_count, np.asarray(r_mean), np.asarray(r_var),
-                                              discounted_sums(np.where(valid, rewards, 0.0), config.gamma)[valid][:, None])
-        r_mean, r_var = float(np.squeeze(r_mean)), float(np.squeeze(r_var))
+        sums = discounted_sums(np.where(valid, rewards, 0.0), config.gamma)[valid]
+        r_count, r_mean, r_var = _merge_stats(r_count, np.asarray([r_mean]), np.asarray([r_var]),
+                                              sums[np.isfinite(sums)][:, None])  # a NaN reward is skipped
+        r_mean, r_var = float(r_mean[0]), float(r_var[0])
         scale = 1.0 / np.sqrt(r_var + 1e-8)
     Bp = _bucket(B)  # rows padded too, for GAE's compiled scan
     grow = lambda a: _pad_to(a, Bp)  # noqa: E731
