@@ -257,6 +257,9 @@ class TRPOConfig:
     depth: int = 2  # hidden layers
     activation: Literal["softplus", "relu", "tanh"] = "tanh"
     init_log_std: float = 0.0  # the policy's initial log standard deviation
+    # the policy's last layer is initialized this many times smaller (its bias at 0), so that the
+    # first policy's mean action is near 0 everywhere (1: the network library's own initialization)
+    init_out_scale: float = 0.01
     max_kl: float = 0.01  # delta: the bound on the mean KL(pi_old || pi_new) per step
     cg_iters: int = 10  # conjugate-gradient iterations
     cg_damping: float = 0.1  # added to the Fisher matrix's diagonal
@@ -283,6 +286,7 @@ class TRPOConfig:
             ("iteration_steps", 0 <= self.iteration_steps <= 10_000_000, "in [0, 10000000]"),
             ("width", self.width >= 1, ">= 1"),
             ("depth", self.depth >= 0, ">= 0"),
+            ("init_out_scale", self.init_out_scale > 0, "> 0"),
             ("max_kl", self.max_kl > 0, "> 0"),
             ("cg_iters", self.cg_iters >= 1, ">= 1"),
             ("cg_damping", self.cg_damping >= 0, ">= 0"),

@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import equinox as eqx
 import numpy as np
 import optax
 import scipy.signal
@@ -106,6 +107,9 @@ def init(config: Config, task, key: jax.Array) -> State:
     k_pol, k_val, key = jax.random.split(jnp.asarray(key, jnp.uint32), 3)
     net = config.network()
     params = pol.init(net, task.dO, task.dU, k_pol, float(np.exp(config.init_log_std)))
+    last = params.net.layers[-1]
+    params = params._replace(net=eqx.tree_at(lambda n: (n.layers[-1].weight, n.layers[-1].bias), params.net,
+                                             (last.weight * config.init_out_scale, jnp.zeros_like(last.bias))))
     value = pol.init(net, task.dO, 1, k_val, 1.0)
     vf_opt = optax.adam(config.vf_lr).init(value.net)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), params, value, vf_opt,
@@ -453,6 +457,8 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     # not of those cut by iteration_steps (all kept rollouts if every one was cut)
     whole = keep & (terminated | (traj.valid[:, 0].sum(-1) == H))
     report = whole if whole.any() else keep
+    if not whole.any() and keep.any():  # iteration_steps is shorter than an episode at `samples` in lockstep
+        events.append("trpo:every_rollout_cut")
     ret_mean, ret_std, length = _episode_stats(rewards, traj.valid[:, 0], report)
     metric = ret_mean
     if not isinstance(task, GymTask):  # the task suite: its own metric
