@@ -31,9 +31,9 @@ import functools
 import time
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
-import equinox as eqx
 import numpy as np
 import optax
 import scipy.signal
