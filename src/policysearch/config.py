@@ -417,3 +417,19 @@ class RenderConfig:
             raise ConfigError(f"out={str(self.out)!r} has an unsupported format; allowed: .mp4, .gif")
         if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
             raise ConfigError(f"width x height = {self.width} x {self.height} is out of range; allowed: 16 .. 4096")
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Run a sweep: a SPEC (TOML) of tasks x algorithm variants x seeds, each job an ordinary
+    train run grown to the SPEC's budget (finished ones are read, unfinished ones resume),
+    then a results page of figures and tables (`policysearch.bench` documents the SPEC)."""
+
+    spec: Path  # the SPEC file (.toml)
+    out: Path = Path("runs/bench")  # run directories go to OUT/NAME/TASK/VARIANT/sSEED
+    address: str | None = None  # a Ray cluster ("auto", "ray://HOST:PORT"); default: this machine
+    serial: bool = False  # run the jobs one after another in this process, without Ray
+    write: Path | None = None  # the results page (default: OUT/NAME/results.md; figures beside it in img/)
+
+    def __post_init__(self):
+        _check_types("", self)

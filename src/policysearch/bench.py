@@ -1,0 +1,458 @@
+"""`policysearch bench SPEC`: a sweep of tasks x algorithm variants x seeds, each job an
+ordinary `train` run grown to a budget, then a results page of figures and tables.
+
+A SPEC is a TOML file:
+
+    name = "smoke"                      # the sweep's directory under --out
+    tasks = ["reacher2d", "peg2d"]
+    seeds = [0, 1, 2]
+    budget = 400                        # per job, in the unit of `x`
+    x = "samples"                       # "samples" (rollouts) or "env_steps"
+    metric = "metric"                   # the metrics.csv column plotted and thresholded
+    [task_options]                      # optional, per task: KEY=VALUE as --task-options
+    peg2d = ["T=150"]
+    [thresholds]                        # optional: success, per task ("below": lower is better)
+    reacher2d = { value = 0.05, below = true }
+    [[variants]]                        # one per curve: a label, an algorithm, its settings
+    label = "lqr"
+    algo = "lqr"
+    settings = { samples = 5 }          # as the algorithm's --ALGO.* options (nested: tables)
+    paper = { peg2d = 80 }              # optional: the paper's samples to the threshold, per task
+
+Everything in a SPEC is checked before any job starts: an unknown key, task, algorithm or
+setting, or a value out of range, is one line (`InputError`). Every job runs into its own
+run directory (`OUT/NAME/TASK/LABEL/sSEED`), so a sweep killed and started again with the
+same command redoes only what is unfinished: a finished run is read, an unfinished one
+resumes from its checkpoint. A job that fails is recorded with its error (in the sweep's
+`sweep.log`) and the others go on.
+
+Jobs run as Ray tasks when Ray is installed (`pip install 'policysearch[ray]'`): on this
+machine by default, or on a cluster with `--address auto` / `ray://HOST:PORT` (the run
+directories must then be on storage every node sees; the metrics come back to the driver
+either way). Without Ray, or with `--serial`, they run one after another in this process,
+with the same results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import logging
+import math
+import re
+import time
+import tomllib
+import traceback
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from policysearch import algos
+from policysearch.config import TrainConfig
+from policysearch.errors import InputError
+
+X_COLUMNS = ("samples", "env_steps")
+SPEC_KEYS = {"name", "tasks", "seeds", "budget", "x", "metric", "task_options", "thresholds", "variants"}
+VARIANT_KEYS = {"label", "algo", "settings", "paper"}
+RAY_HINT = "Ray is not installed; install it with: pip install 'policysearch[ray]'"
+
+
+class SpecError(InputError):
+    """A SPEC that cannot be run as written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    label: str
+    algo: str
+    config: Any  # the algorithm's config dataclass, settings applied
+    paper: dict[str, float]  # task -> the paper's samples to the threshold
+
+
+@dataclasses.dataclass(frozen=True)
+class Threshold:
+    value: float
+    below: bool = True  # success is metric <= value (else >= value)
+
+    def reached(self, metric: float) -> bool:
+        return bool(metric <= self.value) if self.below else bool(metric >= self.value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    name: str
+    tasks: tuple[str, ...]
+    seeds: tuple[int, ...]
+    budget: int
+    variants: tuple[Variant, ...]
+    x: str = "samples"
+    metric: str = "metric"
+    task_options: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    thresholds: dict[str, Threshold] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    task: str
+    label: str
+    seed: int
+    out: Path
+    config: TrainConfig  # iterations: grown to the budget by run_job
+    budget: int
+    x: str
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return self.task, self.label, self.seed
+
+
+# ----------------------------------------------------------------------------- the SPEC
+
+
+def _settings(cls, values: dict, where: str):
+    """cls(**values) with nested config dataclasses built from tables; an unknown key names
+    the keys allowed."""
+    if not isinstance(values, dict):
+        raise SpecError(f"{where} must be a table of settings, got {values!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        name = key.replace("-", "_")
+        if name not in fields:
+            raise SpecError(f"{where}: unknown setting {key!r}; allowed: {', '.join(sorted(fields))}")
+        default = fields[name].default
+        if dataclasses.is_dataclass(default):
+            value = _settings(type(default), value, f"{where}.{key}")
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except InputError as e:
+        raise SpecError(f"{where}: {e}") from None
+    except TypeError as e:
+        raise SpecError(f"{where}: {e}") from None
+
+
+def _need(d: dict, key: str, kind, where: str):
+    if key not in d:
+        raise SpecError(f"{where} needs {key!r}")
+    value = d[key]
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        raise SpecError(f"{where}: {key} must be {getattr(kind, '__name__', kind)}, got {value!r}")
+    return value
+
+
+def parse_spec(data: dict, source: str = "SPEC") -> Spec:
+    """A Spec from the SPEC's parsed TOML; every task, algorithm and setting checked."""
+    from policysearch import tasks
+
+    unknown = set(data) - SPEC_KEYS
+    if unknown:
+        raise SpecError(f"{source}: unknown key {sorted(unknown)[0]!r}; allowed: {', '.join(sorted(SPEC_KEYS))}")
+    name = _need(data, "name", str, source)
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
+        raise SpecError(f"{source}: name={name!r} must be letters, digits, '.', '_' or '-' (it names a directory)")
+    task_ids = _need(data, "tasks", list, source)
+    if not task_ids or not all(isinstance(t, str) for t in task_ids):
+        raise SpecError(f"{source}: tasks must be a non-empty list of task ids")
+    for t in task_ids:
+        try:
+            tasks.resolve(t)
+        except InputError as e:
+            raise SpecError(f"{source}: {e}") from None
+    seeds = _need(data, "seeds", list, source)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds) \
+            or len(set(seeds)) != len(seeds):
+        raise SpecError(f"{source}: seeds must be a non-empty list of distinct integers >= 0, got {seeds!r}")
+    budget = _need(data, "budget", int, source)
+    if budget < 1:
+        raise SpecError(f"{source}: budget must be >= 1, got {budget}")
+    x = data.get("x", "samples")
+    if x not in X_COLUMNS:
+        raise SpecError(f"{source}: x={x!r} is not valid; allowed: {', '.join(X_COLUMNS)}")
+    metric = data.get("metric", "metric")
+    if not isinstance(metric, str) or not metric:
+        raise SpecError(f"{source}: metric must be a metrics.csv column name, got {metric!r}")
+    options = data.get("task_options", {})
+    if not isinstance(options, dict) or set(options) - set(task_ids):
+        raise SpecError(f"{source}: task_options must be a table keyed by the SPEC's tasks")
+    options = {t: tuple(v) for t, v in options.items()}
+    for t, v in options.items():
+        try:
+            tasks.make(t, v)
+        except InputError as e:
+            raise SpecError(f"{source}: task_options.{t}: {e}") from None
+    thresholds = {}
+    for t, th in data.get("thresholds", {}).items():
+        if t not in task_ids:
+            raise SpecError(f"{source}: thresholds.{t} is not one of the SPEC's tasks ({', '.join(task_ids)})")
+        if not isinstance(th, dict) or set(th) - {"value", "below"} or not isinstance(th.get("value"), (int, float)):
+            raise SpecError(f"{source}: thresholds.{t} must be {{ value = NUMBER, below = true|false }}")
+        thresholds[t] = Threshold(float(th["value"]), bool(th.get("below", True)))
+    raw = _need(data, "variants", list, source)
+    if not raw:
+        raise SpecError(f"{source}: variants must list at least one [[variants]] table")
+    variants = []
+    for i, v in enumerate(raw):
+        where = f"{source}: variants[{i}]"
+        if not isinstance(v, dict) or set(v) - VARIANT_KEYS:
+            raise SpecError(f"{where}: allowed keys: {', '.join(sorted(VARIANT_KEYS))}")
+        label = _need(v, "label", str, where)
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", label):
+            raise SpecError(f"{where}: label={label!r} must be letters, digits, '.', '_', '+' or '-'")
+        try:
+            entry = algos.entry(_need(v, "algo", str, where))
+        except algos.UnknownAlgorithmError as e:
+            raise SpecError(f"{where}: {e}") from None
+        config = _settings(entry.config_cls, v.get("settings", {}), f"{where} ({label}).settings")
+        paper = v.get("paper", {})
+        if not isinstance(paper, dict) or not all(isinstance(p, (int, float)) for p in paper.values()):
+            raise SpecError(f"{where}: paper must be a table of task = samples")
+        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}))
+    labels = [v.label for v in variants]
+    if len(set(labels)) != len(labels):
+        raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
+    return Spec(name, tuple(task_ids), tuple(seeds), budget, tuple(variants), x, metric, options, thresholds)
+
+
+def load_spec(path: str | Path) -> Spec:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpecError(f"no SPEC file at {path}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SpecError(f"cannot read the SPEC {path}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{path} is not valid TOML: {e}") from None
+    return parse_spec(data, str(path))
+
+
+def _slug(task: str) -> str:
+    """A task id as one directory name (gym:Hopper-v5 -> gym-Hopper-v5)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", task).strip("-")
+
+
+def jobs(spec: Spec, root: Path) -> list[Job]:
+    """Every job of the sweep, in the order task, variant, seed."""
+    out = []
+    for task in spec.tasks:
+        for v in spec.variants:
+            for seed in spec.seeds:
+                run_dir = Path(root) / spec.name / _slug(task) / v.label / f"s{seed}"
+                cfg = TrainConfig(task=task, task_options=spec.task_options.get(task, ()), algo=v.algo,
+                                  iterations=1, seed=seed, out=run_dir, algo_config=v.config)
+                out.append(Job(task, v.label, seed, run_dir, cfg, spec.budget, spec.x))
+    return out
+
+
+# ----------------------------------------------------------------------------- running jobs
+
+
+def run_job(job: Job) -> dict:
+    """The job's run grown to its budget: iterations are added (the run resumes) by the
+    latest iteration's share of `x` until the run has the budget; a finished run is read.
+    Returns {"key", "status": "done" | "failed", "rows" (metrics rows), "error", "seconds"}."""
+    from rich.console import Console
+
+    import policysearch
+    from policysearch.run import read_metrics, train
+
+    policysearch.enable_compilation_cache()
+    t0 = time.perf_counter()
+    metrics = job.out / "metrics.csv"
+    try:
+        rows = read_metrics(metrics) if metrics.exists() else []
+        while not rows or float(rows[-1][job.x]) < job.budget:
+            done = float(rows[-1][job.x]) if rows else 0.0
+            per = float(rows[-1][job.x]) - float(rows[-2][job.x]) if len(rows) > 1 else done
+            more = 1 if per <= 0 else max(1, math.ceil((job.budget - done) / per))
+            train(dataclasses.replace(job.config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
+            new = read_metrics(metrics)
+            if len(new) <= len(rows):  # nothing was added: the run cannot grow
+                raise RuntimeError(f"the run in {job.out} did not grow past iteration {len(rows)}")
+            rows = new
+        return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0}
+    except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
+        last = traceback.format_exception_only(type(e), e)[-1].strip()
+        return {"key": job.key, "status": "failed", "rows": [], "error": last, "seconds": time.perf_counter() - t0}
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        return None
+    return ray
+
+
+def execute(job_list: list[Job], address: str | None = None, serial: bool = False, progress=None) -> list[dict]:
+    """Every job's result (run_job's dict), in job order: as Ray tasks when Ray is installed
+    (and not `serial`), one CPU each, on the local machine or at `address`; else in this
+    process one after another. progress(result) is called as each finishes."""
+    ray = None if serial else _ray()
+    if ray is None and address is not None:
+        raise InputError(f"--address {address} needs Ray. {RAY_HINT}")
+    progress = progress or (lambda result: None)
+    if ray is None:
+        results = []
+        for job in job_list:
+            results.append(run_job(job))
+            progress(results[-1])
+        return results
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
+        pending = {remote.remote(job): i for i, job in enumerate(job_list)}
+        results: list[dict | None] = [None] * len(job_list)
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                i = pending.pop(ref)
+                try:
+                    results[i] = ray.get(ref)
+                except Exception as e:  # noqa: BLE001 (a worker that died: the job failed)
+                    results[i] = {"key": job_list[i].key, "status": "failed", "rows": [],
+                                  "error": f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
+                                  "seconds": float("nan")}
+                progress(results[i])
+        return results  # type: ignore[return-value]
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- the results
+
+
+def curve(rows: list[dict], x: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """(x [n], metric [n]) of a run's rows where the metric was measured (non-empty)."""
+    pts = [(float(r[x]), float(r[metric])) for r in rows if r.get(metric) not in (None, "")]
+    if not pts:
+        return np.zeros(0), np.zeros(0)
+    a = np.asarray(pts)
+    return a[:, 0], a[:, 1]
+
+
+def on_grid(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The latest measurement at or before each grid point (nan before the first)."""
+    idx = np.searchsorted(xs, grid, side="right") - 1
+    return np.where(idx >= 0, ys[np.clip(idx, 0, None)], np.nan)
+
+
+def to_threshold(rows: list[dict], x: str, metric: str, th: Threshold) -> float:
+    """The first x at which the metric reached the threshold (nan: never)."""
+    for xv, yv in zip(*curve(rows, x, metric)):
+        if np.isfinite(yv) and th.reached(yv):
+            return float(xv)
+    return float("nan")
+
+
+def _fmt(v: float) -> str:
+    return "-" if not np.isfinite(v) else f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3g}"
+
+
+def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[str]:
+    """The markdown of the sweep: per task a figure (median and interquartile band over seeds
+    per variant, metric against x) and a table (samples to the threshold, final metric)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_key = {tuple(r["key"]): r for r in results}
+    img_dir.mkdir(parents=True, exist_ok=True)
+    lines = [f"# Sweep `{spec.name}`", "",
+             f"{len(spec.tasks)} task(s) x {len(spec.variants)} variant(s) x {len(spec.seeds)} seed(s), "
+             f"{spec.budget:,} {spec.x} per job; `{spec.metric}` against {spec.x}, median and interquartile "
+             "range over seeds.", ""]
+    for task in spec.tasks:
+        th = spec.thresholds.get(task)
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        head = ["variant", "seeds done", f"final {spec.metric}, median (IQR)"]
+        if th:
+            head += [f"{spec.x} to {'<=' if th.below else '>='} {th.value:g}, median (reached)", "paper"]
+        table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for v in spec.variants:
+            res = [by_key.get((task, v.label, s)) for s in spec.seeds]
+            done = [r for r in res if r and r["status"] == "done"]
+            curves = [curve(r["rows"], spec.x, spec.metric) for r in done]
+            curves = [c for c in curves if c[0].size]
+            finals = [c[1][-1] for c in curves]
+            if curves:
+                grid = np.unique(np.concatenate([c[0] for c in curves]))
+                ys = np.stack([on_grid(*c, grid) for c in curves])
+                with warnings.catch_warnings():  # a grid point no seed has reached yet: nan
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    med, lo, hi = (np.nanpercentile(ys, q, axis=0) for q in (50, 25, 75))
+                (line,) = ax.plot(grid, med, label=v.label)
+                ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+            q = np.nanpercentile(finals, [50, 25, 75]) if finals else [np.nan] * 3
+            row = [v.label, f"{len(done)} of {len(spec.seeds)}", f"{_fmt(q[0])} ({_fmt(q[1])} to {_fmt(q[2])})"]
+            if th:
+                hits = [to_threshold(r["rows"], spec.x, spec.metric, th) for r in done]
+                reached = [h for h in hits if np.isfinite(h)]
+                row += [f"{_fmt(float(np.median(hits))) if len(reached) * 2 > len(hits) else 'not reached'} "
+                        f"({len(reached)} of {len(hits)})", _fmt(v.paper.get(task, float("nan")))]
+            table.append("| " + " | ".join(row) + " |")
+        if th:
+            ax.axhline(th.value, color="grey", linestyle=":", linewidth=1)
+        ax.set_xlabel(spec.x)
+        ax.set_ylabel(spec.metric)
+        ax.set_title(task)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        name = f"{spec.name}-{_slug(task)}.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        lines += [f"## {task}", "", f"![{task}]({img_link}/{name})", ""] + table + [""]
+    failed = [r for r in results if r["status"] != "done"]
+    if failed:
+        lines += ["## Failed jobs", ""] + [f"- {r['key'][0]} / {r['key'][1]} / seed {r['key'][2]}: {r['error']}"
+                                            for r in failed] + [""]
+    return lines
+
+
+def sweep(cfg, console=None) -> list[dict]:
+    """`policysearch bench`: the SPEC's jobs (skipping what is finished), the sweep's log, and
+    its results page. Raises RunError after writing the page if any job failed."""
+    from rich.console import Console
+
+    from policysearch.errors import RunError
+    from policysearch.rundir import write_text
+
+    console = console or Console()
+    if cfg.address is not None and not cfg.serial and _ray() is None:
+        raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
+    spec = load_spec(cfg.spec)
+    job_list = jobs(spec, cfg.out)
+    root = Path(cfg.out) / spec.name
+    root.mkdir(parents=True, exist_ok=True)
+    mode = "in this process" if cfg.serial or _ray() is None else f"as Ray tasks ({cfg.address or 'this machine'})"
+    console.print(f"sweep {spec.name}: {len(job_list)} jobs {mode}, into {root}")
+    log = root / "sweep.log"
+    count = {"n": 0}
+
+    def progress(result):
+        count["n"] += 1
+        task, label, seed = result["key"]
+        status = result["status"] if result["status"] == "done" else f"FAILED: {result['error']}"
+        line = f"[{count['n']}/{len(job_list)}] {task} {label} seed {seed}: {status} ({result['seconds']:.0f} s)"
+        console.print(line)
+        with open(log, "a") as f:
+            f.write(time.strftime("%Y-%m-%d %H:%M:%S ") + line + "\n")
+
+    results = execute(job_list, cfg.address, cfg.serial, progress)
+    out = Path(cfg.write) if cfg.write else root / "results.md"
+    img = out.parent / "img"
+    write_text(out, "\n".join(page(spec, results, img, "img")) + "\n")
+    console.print(f"wrote {out}")
+    failed = [r for r in results if r["status"] != "done"]
+    if failed:
+        raise RunError(f"{len(failed)} of {len(results)} jobs failed (their errors: {log})")
+    return results

@@ -1,0 +1,139 @@
+"""`policysearch bench`: the SPEC's checks, jobs equal to runs by hand (in-process and as Ray
+tasks), a restarted sweep that redoes nothing, a failed job recorded, and the results page."""
+
+import os
+
+import numpy as np
+import pytest
+
+from policysearch import bench
+from policysearch.config import BenchConfig, LQRFLMConfig
+from policysearch.errors import InputError, RunError
+from policysearch.run import TrainConfig, metric_columns_equal, read_metrics, train
+
+SPEC = {
+    "name": "tiny", "tasks": ["reacher2d"], "seeds": [0], "budget": 20,
+    "thresholds": {"reacher2d": {"value": 0.9, "below": True}},
+    "variants": [{"label": "gmm", "algo": "lqr", "settings": {"samples": 5}},
+                 {"label": "noprior", "algo": "lqr", "settings": {"samples": 5, "prior": "none"}, "paper": {"reacher2d": 30}}],
+}
+
+
+def _toml(tmp_path, text: str):
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"colour": 1}, "unknown key 'colour'"),
+    ({"tasks": ["nope"]}, "unknown task 'nope'"),
+    ({"seeds": [0, 0]}, "seeds must be a non-empty list of distinct integers"),
+    ({"budget": 0}, "budget must be >= 1"),
+    ({"x": "hours"}, "x='hours' is not valid; allowed: samples, env_steps"),
+    ({"variants": [{"label": "a", "algo": "lqrr"}]}, "unknown algorithm 'lqrr'"),
+    ({"variants": [{"label": "a", "algo": "lqr", "settings": {"kl_stepp": 1}}]}, "unknown setting 'kl_stepp'; allowed: "),
+    ({"variants": [{"label": "a", "algo": "lqr", "settings": {"kl_step": -1}}]}, r"lqr.kl_step=-1 is out of range"),
+    ({"variants": [{"label": "a", "algo": "mdgps", "settings": {"policy": {"widht": 3}}}]}, "policy: unknown setting 'widht'"),
+    ({"variants": [{"label": "a", "algo": "lqr"}, {"label": "a", "algo": "lqr"}]}, "labels must be distinct"),
+    ({"thresholds": {"peg2d": {"value": 1}}}, "thresholds.peg2d is not one of the SPEC's tasks"),
+    ({"task_options": {"reacher2d": ["T=-4"]}}, "task_options.reacher2d"),
+    ({"name": "../up"}, "must be letters, digits"),
+])
+def test_a_bad_spec_is_refused_in_one_line_before_any_job(change, message):
+    with pytest.raises(InputError, match=message) as e:
+        bench.parse_spec({**SPEC, **change})
+    assert "\n" not in str(e.value)
+
+
+def test_a_spec_file_that_is_not_toml_or_missing_is_named(tmp_path):
+    with pytest.raises(InputError, match="is not valid TOML"):
+        bench.load_spec(_toml(tmp_path, "name = [unclosed"))
+    with pytest.raises(InputError, match="no SPEC file at"):
+        bench.load_spec(tmp_path / "missing.toml")
+
+
+def test_spec_settings_become_the_algorithms_config_and_jobs_their_own_directories(tmp_path):
+    spec = bench.parse_spec(SPEC)
+    assert spec.variants[1].config == LQRFLMConfig(samples=5, prior="none")
+    jobs = bench.jobs(spec, tmp_path)
+    assert [j.key for j in jobs] == [("reacher2d", "gmm", 0), ("reacher2d", "noprior", 0)]
+    assert jobs[1].out == tmp_path / "tiny" / "reacher2d" / "noprior" / "s0"
+    assert bench._slug("gym:Hopper-v5") == "gym-Hopper-v5" and bench._slug("my/file.py:Task") == "my-file.py-Task"
+
+
+def _by_hand(job, out):
+    """The job's run made directly with train, to the iterations the sweep needed."""
+    rows = read_metrics(job.out / "metrics.csv")
+    cfg = TrainConfig(task=job.task, algo=job.config.algo, iterations=len(rows), seed=job.seed, out=out,
+                      algo_config=job.config.algo_config)
+    train(cfg)
+    return read_metrics(out / "metrics.csv")
+
+
+@pytest.mark.parametrize("serial", [True, False], ids=["in-process", "ray"])
+def test_a_two_job_sweep_gives_the_metrics_of_the_same_runs_made_by_hand(tmp_path, serial):
+    if not serial:
+        pytest.importorskip("ray")
+    spec = bench.parse_spec(SPEC)
+    jobs = bench.jobs(spec, tmp_path / "sweep")
+    results = bench.execute(jobs, serial=serial)
+    assert [r["status"] for r in results] == ["done", "done"], [r["error"] for r in results]
+    for job, result in zip(jobs, results):
+        assert int(result["rows"][-1]["samples"]) >= spec.budget
+        assert int(result["rows"][-2]["samples"]) < spec.budget  # grown to the budget, not past it
+        assert metric_columns_equal(result["rows"], _by_hand(job, tmp_path / f"hand-{job.label}"))
+
+
+def test_a_restarted_sweep_redoes_nothing_and_a_failed_job_is_reported_at_the_end(tmp_path):
+    spec_path = _toml(tmp_path, """
+name = "tiny"
+tasks = ["reacher2d"]
+seeds = [0]
+budget = 10
+[thresholds]
+reacher2d = { value = 0.9 }
+[[variants]]
+label = "gmm"
+algo = "lqr"
+settings = { samples = 5 }
+[[variants]]
+label = "broken"
+algo = "lqr"
+settings = { samples = 5 }
+""")
+    out = tmp_path / "runs"
+    broken = out / "tiny" / "reacher2d" / "broken" / "s0"
+    broken.mkdir(parents=True)
+    (broken / "metrics.csv").write_text("iteration,samples\n1,5\n")  # another run's results, no checkpoint
+    cfg = BenchConfig(spec=spec_path, out=out, serial=True, write=tmp_path / "page" / "results.md")
+    with pytest.raises(RunError, match="1 of 2 jobs failed"):
+        bench.sweep(cfg)
+    log = (out / "tiny" / "sweep.log").read_text()
+    assert "broken seed 0: FAILED" in log and "gmm seed 0: done" in log
+    page = (tmp_path / "page" / "results.md").read_text()
+    assert "## Failed jobs" in page and "| gmm | 1 of 1 |" in page
+    assert (tmp_path / "page" / "img" / "tiny-reacher2d.png").stat().st_size > 0
+    good = out / "tiny" / "reacher2d" / "gmm" / "s0" / "metrics.csv"
+    stamp = os.stat(good).st_mtime_ns
+    (broken / "metrics.csv").unlink()  # mended: the restart runs only that job
+    results = bench.sweep(cfg)
+    assert os.stat(good).st_mtime_ns == stamp
+    assert [r["status"] for r in results] == ["done", "done"]
+
+
+def test_an_address_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(bench, "_ray", lambda: None)
+    with pytest.raises(InputError, match=r"needs Ray\. Ray is not installed; install it with: pip install "):
+        bench.sweep(BenchConfig(spec=_toml(tmp_path, "name = 'x'"), address="auto"))
+
+
+def test_threshold_and_grid_helpers():
+    rows = [{"samples": "10", "metric": "0.5"}, {"samples": "20", "metric": ""}, {"samples": "30", "metric": "0.08"}]
+    th = bench.Threshold(0.1, below=True)
+    assert bench.to_threshold(rows, "samples", "metric", th) == 30.0
+    assert np.isnan(bench.to_threshold(rows, "samples", "metric", bench.Threshold(0.01)))
+    assert bench.to_threshold(rows, "samples", "metric", bench.Threshold(0.4, below=False)) == 10.0
+    xs, ys = bench.curve(rows, "samples", "metric")
+    np.testing.assert_array_equal(xs, [10, 30])
+    np.testing.assert_array_equal(bench.on_grid(xs, ys, np.array([5.0, 10, 25, 40])), [np.nan, 0.5, 0.5, 0.08])
