@@ -137,3 +137,16 @@ def test_threshold_and_grid_helpers():
     xs, ys = bench.curve(rows, "samples", "metric")
     np.testing.assert_array_equal(xs, [10, 30])
     np.testing.assert_array_equal(bench.on_grid(xs, ys, np.array([5.0, 10, 25, 40])), [np.nan, 0.5, 0.5, 0.08])
+
+
+def test_the_readme_spec_and_the_module_docs_spec_are_valid():
+    import re
+    import tomllib
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    spec = bench.parse_spec(tomllib.loads(re.search(r"```toml\n(.*?)```", readme, re.S).group(1)))
+    assert [v.label for v in spec.variants] == ["gmm-5", "linear-20"]
+    doc = bench.__doc__.split("A SPEC is a TOML file:\n\n", 1)[1].split("\n\n", 1)[0]
+    spec = bench.parse_spec(tomllib.loads("\n".join(line[4:] for line in doc.splitlines())))
+    assert spec.variants[0].paper == {"peg2d": 80.0} and spec.task_options == {"peg2d": ("T=150",)}
