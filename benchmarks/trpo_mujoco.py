@@ -31,14 +31,24 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 # Per env, where they differ from the defaults. Hopper and Walker2d: the RL zoo's settings for
 # sb3-contrib's TRPO on Hopper, in our terms (target KL 0.04, 25 CG steps, 20 critic epochs);
 # Walker2d-v5 seed 0 went from 1702 to 3992 (test return at 1M) with them. Swimmer: the zoo's
-# discount 0.9999 as well (with 0.99 it stalls near 120). docs/design.md has the measurements.
+# discount 0.9999 as well (with 0.99 it stalls near 120), and the task's own reward scale (with
+# rewards scaled, seed 0's sampled return at 100k was 110, not 238, and its entropy collapsed at
+# a return near 140). docs/design.md has the measurements.
 # Every env: 2 trajectories in lockstep and exactly 2048 steps per update (the zoo's 2
 # environments x 1024 steps; the last rollouts are cut), and the mean action evaluated every 25
 # updates (about 20 times per 1M steps; it costs as much as sampling).
 COMMON = {"samples": 2, "iteration_steps": MIN_STEPS, "eval_every": 25}
 ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
 SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO,
-            "Swimmer-v5": {"gamma": 0.9999, **ZOO}}
+            "Swimmer-v5": {"gamma": 0.9999, "normalize_reward": False, **ZOO}}
+
+
+def flag(name: str, value) -> str:
+    """A setting as its command-line flag (booleans as tyro writes them)."""
+    option = name.replace("_", "-")
+    if isinstance(value, bool):
+        return f"--trpo.{option}" if value else f"--trpo.no-{option}"
+    return f"--trpo.{option} {value:g}"
 
 
 CHUNK = 50  # the most iterations added between two looks at the step count
@@ -81,7 +91,7 @@ def section(runs: Path, envs: list[str], seeds: list[int], steps: int, console: 
     img, also a GIF there of each env's gait (the best seed's last checkpoint, the mean action)."""
     lines = [f"`python benchmarks/trpo_mujoco.py --steps {steps} --seeds {' '.join(map(str, seeds))}`: "
              "`--trpo.samples 2 --trpo.iteration-steps 2048 --trpo.eval-every 25`, defaults otherwise"
-             + "".join(f"; {env}: " + ", ".join(f"`--trpo.{k.replace('_', '-')} {v:g}`" for k, v in kw.items())
+             + "".join(f"; {env}: " + ", ".join(f"`{flag(k, v)}`" for k, v in kw.items())
                        for env, kw in SETTINGS.items() if env in envs)
              + ". **Test return**: the last checkpoint (the first iteration at or past the budget), its mean "
              "action, averaged over the 4 test reset seeds; mean +- standard deviation over the training seeds, "
