@@ -46,6 +46,7 @@ arrays in `Trajectories`.
 from __future__ import annotations
 
 import logging
+import operator
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple, Protocol, Sequence
 
@@ -71,6 +72,7 @@ def _mujoco_warning(message: str) -> None:
 # them as diverged rollouts in the metrics' events, so the text goes to Python logging.
 mujoco.set_mju_user_warning(_mujoco_warning)
 
+_NUMBER = operator.attrgetter("number")
 UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,  # MuJoCo reset the simulation
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -305,6 +307,8 @@ class LockstepSampler:
                 mujoco.mj_getState(model, d, physics[idx // n, idx % n, k], spec)
         # each rollout's counters of the warnings that mark a divergence (live views of MjData.warning)
         warnings = [[d.warning[int(w)] for w in UNSTABLE_WARNINGS] for _, d in jobs]
+        every_warning = [w for row in warnings for w in row]
+        seen = 0  # their sum when last looked at (0: a counter left from before is looked at once)
 
         def read_state() -> np.ndarray:
             if gym:
@@ -377,10 +381,13 @@ class LockstepSampler:
                         obs[i, j], rewards[i, j, k], done[i, j] = res
             else:
                 self._map(step, zip(jobs, U[:, :, k].reshape(M * n, dU), live))
-            for idx in np.flatnonzero(live):
-                if any(w.number for w in warnings[idx]):
-                    alive.flat[idx] = False
-                    diverged.flat[idx] = True
+            total = sum(map(_NUMBER, every_warning))  # counters only grow: a change means a new warning
+            if total != seen:
+                seen = total
+                for idx in np.flatnonzero(live):
+                    if any(w.number for w in warnings[idx]):
+                        alive.flat[idx] = False
+                        diverged.flat[idx] = True
             if gym:
                 ended = alive & done
                 alive &= ~done
