@@ -29,6 +29,7 @@ def _toml(tmp_path, text: str):
     ({"colour": 1}, "unknown key 'colour'"),
     ({"tasks": ["nope"]}, "unknown task 'nope'"),
     ({"seeds": [0, 0]}, "seeds must be a non-empty list of distinct integers"),
+    ({"tasks": ["reacher2d", "reacher2d"]}, "tasks must be distinct"),
     ({"budget": 0}, "budget must be >= 1"),
     ({"x": "hours"}, "x='hours' is not valid; allowed: samples, env_steps"),
     ({"variants": [{"label": "a", "algo": "lqrr"}]}, "unknown algorithm 'lqrr'"),

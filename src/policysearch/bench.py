@@ -158,6 +158,8 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
     task_ids = _need(data, "tasks", list, source)
     if not task_ids or not all(isinstance(t, str) for t in task_ids):
         raise SpecError(f"{source}: tasks must be a non-empty list of task ids")
+    if len({_slug(t) for t in task_ids}) != len(task_ids):
+        raise SpecError(f"{source}: tasks must be distinct (as directory names too), got {task_ids}")
     for t in task_ids:
         try:
             tasks.resolve(t)
