@@ -4,9 +4,10 @@ the policy's mean action and with its noise, and the wall time, beside issue 10'
     python benchmarks/trpo_mujoco.py [--envs Hopper-v5 Walker2d-v5 Swimmer-v5] [--steps 1000000]
                                      [--seeds 0 1 2] [--write PATH]
 
-Each run is `policysearch train --algo trpo --trpo.min-steps 2048` in runs/trpo-mujoco/
-(finished runs are reused; a run made with other settings is refused by name). About 6
-minutes per million steps on the 2-core machine.
+Each run is `policysearch train --algo trpo --trpo.samples 2 --trpo.iteration-steps 2048`
+(and the env's settings below) in runs/trpo-mujoco/ (finished runs are reused; a run made
+with other settings is refused by name). About 4-5 minutes per million steps on the 2-core
+machine.
 """
 
 from __future__ import annotations

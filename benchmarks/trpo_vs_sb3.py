@@ -3,9 +3,10 @@
 Both train single-path TRPO on Gymnasium's Hopper-v5 for the same number of environment
 steps, one after the other in this process, on this machine:
 
-- ours: `policysearch train --task gym:Hopper-v5 --algo trpo --trpo.min-steps 2048
-  --trpo.max-kl 0.04 --trpo.cg-iters 25 --trpo.vf-epochs 20` (benchmarks/trpo_mujoco.py's
-  Hopper settings: the same RL-zoo values in our terms);
+- ours: `policysearch train --task gym:Hopper-v5 --algo trpo --trpo.samples 2
+  --trpo.iteration-steps 2048 --trpo.eval-every 25 --trpo.max-kl 0.04 --trpo.cg-iters 25
+  --trpo.vf-epochs 20` (benchmarks/trpo_mujoco.py's Hopper settings: the same RL-zoo values
+  in our terms, rewards scaled as VecNormalize does);
 - sb3-contrib's TRPO with the RL zoo's Hopper hyperparameters: observations and rewards
   normalized (VecNormalize), 2 environments, n_steps 1024, batch 128, GAE 0.95, 20 critic
   updates, 25 CG steps, CG damping 0.1, target KL 0.04, learning rate 1e-3, CPU torch.
