@@ -27,17 +27,21 @@ class ConfigError(InputError):
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The trailing `# comment` of each field line in a dataclass's source (its one-line docs,
-    shown by `--help` and `policysearch tasks NAME`); {} when the source is not available."""
-    try:
-        source = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    docs = {}
-    for line in source.splitlines():
-        m = re.match(r"\s+(\w+)\s*:[^=#]+=[^#]*#\s*(.*)$", line)
-        if m:
-            docs[m.group(1)] = m.group(2).strip()
+    """The trailing `# comment` of each field line in a dataclass's source and its dataclass
+    bases' (its one-line docs, shown by `--help` and `policysearch tasks NAME`); {} when the
+    source is not available."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):  # a subclass's comment wins over its base's
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            source = inspect.getsource(klass)
+        except (OSError, TypeError):
+            continue
+        for line in source.splitlines():
+            m = re.match(r"\s+(\w+)\s*:[^=#]+=[^#]*#\s*(.*)$", line)
+            if m:
+                docs[m.group(1)] = m.group(2).strip()
     return docs
 
 
@@ -73,7 +77,30 @@ def _choice(section: str, obj, name: str, allowed: tuple[str, ...]) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrajConfig:
+class InitialControllerConfig:
+    """The initial linear-Gaussian controller of a task that supplies none
+    (`local_lqr.initial_controller`; docs/maths.md sec. 2, "Initial controllers"). Every
+    algorithm on linear-Gaussian controllers starts from it, so that they compare fairly."""
+
+    section: ClassVar[str] = "traj."  # prefix of this config's flags in error messages
+
+    init: Literal["lqr", "pd"] = "lqr"  # initial controller: LQR holding x0, or PD around x0
+    init_var: float = 1.0  # initial controller's action variance (reference code: 1.0)
+    init_gain: float = 1.0  # PD position gain (init="pd") or LQR state cost (init="lqr")
+    init_vel_mult: float = 0.5  # PD velocity gain relative to position gain (init="pd")
+
+    def __post_init__(self):
+        _check_types(self.section, self)
+        _check(self.section, self, [
+            ("init_var", self.init_var > 0, "> 0"),
+            ("init_gain", self.init_gain > 0, "> 0"),
+            ("init_vel_mult", self.init_vel_mult >= 0, ">= 0"),
+        ])
+        _choice(self.section, self, "init", ("lqr", "pd"))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajConfig(InitialControllerConfig):
     """Local models and the KL-constrained LQR update of one controller per condition
     (Levine & Abbeel 2014, sec. 3; docs/maths.md sec. 1-2).
 
@@ -96,10 +123,6 @@ class TrajConfig:
     # cheaper, measured in docs/design.md; gmm_warm_iters = gmm_iters restores the reference rule)
     gmm_warm_iters: int = 1
     dynamics_reg: float = 1e-6  # added to Sigma_{xu,xu} before conditioning
-    init: Literal["lqr", "pd"] = "lqr"  # initial controller: LQR holding x0, or PD around x0
-    init_var: float = 1.0  # initial controller's action variance (reference code: 1.0)
-    init_gain: float = 1.0  # PD position gain (init="pd") or LQR state cost (init="lqr")
-    init_vel_mult: float = 0.5  # PD velocity gain relative to position gain (init="pd")
     reject_shrink: float = 0.5  # step_mult factor after a rejected iteration
     # A condition whose update has no positive-definite Q_uu at any eta: "reject" it (shrink
     # the step, fall back to the last accepted model, log cond<m>:no_pd_t<t>) or "stop" the run
@@ -108,7 +131,7 @@ class TrajConfig:
     dual_iters: int = 50  # dual-search (eta) iterations at most (reference code: 50)
 
     def __post_init__(self):
-        _check_types(self.section, self)
+        super().__post_init__()
         s = self.section
         _check(s, self, [
             ("kl_step", self.kl_step > 0, "> 0"),
@@ -121,14 +144,10 @@ class TrajConfig:
             ("gmm_iters", self.gmm_iters >= 0, ">= 0"),
             ("gmm_warm_iters", self.gmm_warm_iters >= 0, ">= 0"),
             ("dynamics_reg", self.dynamics_reg >= 0, ">= 0"),
-            ("init_var", self.init_var > 0, "> 0"),
-            ("init_gain", self.init_gain > 0, "> 0"),
-            ("init_vel_mult", self.init_vel_mult >= 0, ">= 0"),
             ("reject_shrink", 0 < self.reject_shrink < 1, "in (0, 1)"),
             ("dual_iters", self.dual_iters >= 1, ">= 1"),
         ])
         _choice(s, self, "prior", ("gmm", "none"))
-        _choice(s, self, "init", ("lqr", "pd"))
         _choice(s, self, "no_pd", ("reject", "stop"))
 
 
@@ -144,6 +163,99 @@ class LQRFLMConfig(TrajConfig):
     def __post_init__(self):
         super().__post_init__()
         _check(self.section, self, [("samples", self.samples >= 2, ">= 2")])
+
+
+# ----------------------------------------------------------------------------- reweighting baselines
+
+
+@dataclasses.dataclass(frozen=True)
+class ReweightConfig(InitialControllerConfig):
+    """The settings the sample-reweighting baselines share (`policysearch.reweight`;
+    docs/maths.md sec. 5): each iteration weights the samples of every condition's
+    linear-Gaussian controller by their cost and refits the controller, per time step, by
+    weighted ridge regression of u_t on x_t. Levine & Abbeel 2014 (sec. 5.1) ran them with
+    20 and 100 samples per iteration; they start from the same controller as `lqr`."""
+
+    samples: int = 20  # rollouts per condition per iteration (paper 3: 20 and 100)
+    # What a sample is weighted by at step t: its whole cost ("episode", the episodic methods
+    # the paper compares with) or its cost from t on ("cost_to_go", as PoWER and PI2 do)
+    weighting: Literal["episode", "cost_to_go"] = "episode"
+    # The old controller's gains and covariance as a prior worth this many samples against the
+    # weights' effective sample size (20 samples cannot determine a gain matrix of dX columns
+    # alone; docs/maths.md sec. 5)
+    prior_samples: float = 2.0
+    min_var: float = 1e-6  # added to the refitted action covariance's diagonal
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [
+            ("samples", self.samples >= 2, ">= 2"),
+            ("prior_samples", self.prior_samples > 0, "> 0"),
+            ("min_var", self.min_var >= 0, ">= 0"),
+        ])
+        _choice(self.section, self, "weighting", ("episode", "cost_to_go"))
+
+
+@dataclasses.dataclass(frozen=True)
+class CEMConfig(ReweightConfig):
+    """`cem`: the cross-entropy method (Rubinstein & Kroese 2004): the best fraction of the
+    samples, refitted with equal weights."""
+
+    section: ClassVar[str] = "cem."
+
+    elite_frac: float = 0.2  # fraction of the samples refitted (at least 2 samples)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("elite_frac", 0 < self.elite_frac <= 1, "in (0, 1]")])
+
+
+@dataclasses.dataclass(frozen=True)
+class RWRConfig(ReweightConfig):
+    """`rwr`: reward-weighted regression (Peters & Schaal 2007; Kober & Peters 2009): weights
+    exp(-beta (c - c_min) / (c_max - c_min)) of the sample costs c."""
+
+    section: ClassVar[str] = "rwr."
+
+    beta: float = 10.0  # inverse temperature on the cost range of the batch
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("beta", self.beta > 0, "> 0")])
+
+
+@dataclasses.dataclass(frozen=True)
+class REPSConfig(ReweightConfig):
+    """`reps`: episodic relative entropy policy search (Peters et al. 2010): weights
+    exp(-c / eta), eta from the dual of max E[-c] s.t. KL(q || p) <= epsilon between the new
+    and the sampled distribution, solved by a bounded optimizer (L-BFGS-B)."""
+
+    section: ClassVar[str] = "reps."
+
+    epsilon: float = 1.0  # the KL bound between successive sample distributions (< log samples to bind)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("epsilon", self.epsilon > 0, "> 0")])
+
+
+@dataclasses.dataclass(frozen=True)
+class REPSPseudoConfig(REPSConfig):
+    """`reps-pseudo`: REPS with pseudo-samples (Lioutikov et al. 2014; paper 3's "REPS (20 +
+    500)"): time-varying linear-Gaussian dynamics fitted to the real samples generate
+    `pseudo_samples` more rollouts of the controller, and REPS weights all of them."""
+
+    section: ClassVar[str] = "reps-pseudo."
+
+    pseudo_samples: int = 500  # rollouts of the fitted dynamics per condition per iteration (paper: 500)
+    dynamics_reg: float = 1e-6  # added to Sigma_{xu,xu} of the least-squares dynamics fit
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [
+            ("pseudo_samples", self.pseudo_samples >= 1, ">= 1"),
+            ("dynamics_reg", self.dynamics_reg >= 0, ">= 0"),
+        ])
 
 
 # ----------------------------------------------------------------------------- networks

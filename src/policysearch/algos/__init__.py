@@ -96,6 +96,14 @@ REGISTRY: dict[str, Entry] = {
               "controllers kept in agreement by multipliers on their KL", _config.GPSConfig, "policysearch.algos.gps"),
         Entry("trpo", "trust-region policy optimization of a neural-network policy from rewards, single-path "
               "(GAE) or vine (branch rollouts)", _config.TRPOConfig, "policysearch.algos.trpo"),
+        Entry("reps", "baseline: episodic relative entropy policy search on linear-Gaussian controllers "
+              "(a KL bound between successive sample distributions)", _config.REPSConfig, "policysearch.algos.reweight"),
+        Entry("reps-pseudo", "baseline: REPS (20 + 500), with pseudo-samples from linear dynamics fitted to the real ones",
+              _config.REPSPseudoConfig, "policysearch.algos.reweight"),
+        Entry("rwr", "baseline: reward-weighted regression of linear-Gaussian controllers", _config.RWRConfig,
+              "policysearch.algos.reweight"),
+        Entry("cem", "baseline: the cross-entropy method on linear-Gaussian controllers (the elite fraction refitted)",
+              _config.CEMConfig, "policysearch.algos.reweight"),
     )
 }
 

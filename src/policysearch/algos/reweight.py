@@ -1,0 +1,179 @@
+"""The sample-reweighting baselines of Levine & Abbeel 2014, sec. 5.1, on one time-varying
+linear-Gaussian controller per condition (docs/maths.md sec. 5):
+
+- `cem`: the cross-entropy method, the elite fraction refitted;
+- `rwr`: reward-weighted regression, weights exponential in the cost;
+- `reps`: episodic relative entropy policy search, weights exp(-c / eta) with eta from the
+  dual of a KL bound between successive sample distributions;
+- `reps-pseudo`: REPS (20 + 500), with pseudo-samples from time-varying linear-Gaussian
+  dynamics fitted to the real samples.
+
+One module serves the four (their configs differ; `weights` dispatches on the config). Each
+iteration samples `samples` rollouts of every condition's controller, computes their costs
+with the task's cost function, weights them (`policysearch.reweight`) and refits the
+controller by weighted ridge regression. They start from `lqr`'s initial controllers. A
+condition whose samples all diverged, or whose refit is not finite or has no
+positive-definite covariance, keeps its controller and logs `cond<m>:<reason>`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from policysearch import costs, local_lqr, lqr, reweight
+from policysearch.algos import AlgorithmError, Curve
+from policysearch.arrays import nanmean
+from policysearch.config import CEMConfig, REPSConfig, REPSPseudoConfig, ReweightConfig, RWRConfig
+from policysearch.dynamics import fit_dynamics
+from policysearch.lingauss import LinearGaussian
+from policysearch.sampler import LinearGaussianPolicy, Trajectories
+
+NEEDS = ("cost",)
+Config = ReweightConfig
+
+
+class Error(AlgorithmError):
+    """A reweighting baseline cannot go on."""
+
+
+class State(NamedTuple):
+    """Everything the run needs to continue (a pytree; saved as the checkpoint)."""
+
+    iteration: jax.Array  # [] int, iterations completed
+    key: jax.Array  # [2] uint32 PRNG key (reps-pseudo's pseudo-rollouts)
+    samples: jax.Array  # [] int, real rollouts so far
+    env_steps: jax.Array  # [] int, control steps simulated so far
+    ctrl: LinearGaussian  # [M, T, ...] the controllers to sample next
+
+
+def init(config: Config, task, key: jax.Array) -> State:
+    """`lqr`'s initial controller for every training condition."""
+    ctrls = [jax.tree.map(np.asarray, local_lqr.initial_controller(config, task, c)) for c in task.train_conditions]
+    ctrl = LinearGaussian(*(np.stack(parts) for parts in zip(*ctrls)))
+    return jax.device_put(State(np.asarray(0), np.asarray(key, np.uint32), np.asarray(0), np.asarray(0), ctrl))
+
+
+def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
+    return LinearGaussianPolicy(state.ctrl)
+
+
+def weights(config: Config, S: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The method's weights W [N, T] of costs S [N, T] (valid [N]) and its temperature eta
+    [T] (NaN for the methods without one). With weighting "episode" every column of S is the
+    same, so one column is weighted and broadcast."""
+    T = S.shape[1]
+    if config.weighting == "episode":
+        S = S[:, :1]
+    eta = np.full(S.shape[1], np.nan)
+    if isinstance(config, CEMConfig):
+        W = reweight.cem_weights(S, valid, config.elite_frac)
+    elif isinstance(config, RWRConfig):
+        W = reweight.rwr_weights(S, valid, config.beta)
+    elif isinstance(config, REPSConfig):
+        eta = reweight.reps_eta(S, valid, config.epsilon)
+        W = reweight.reps_weights(S, valid, eta)
+    else:
+        raise TypeError(f"no weighting for {type(config).__name__}")
+    return np.broadcast_to(W, (W.shape[0], T)), np.broadcast_to(eta, (T,))
+
+
+def _one_condition(config: Config, task, goal, old: LinearGaussian, X, U, diverged, key):
+    """One condition's refit. Returns (new controller or None, per-step W, eta, event, sample cost [N])."""
+    N = X.shape[0]
+    valid = ~np.asarray(diverged, bool)
+    C = np.asarray(costs.evaluate(task.cost, jnp.asarray(X), jnp.asarray(U), goal))  # [N, T]
+    sample_cost = np.where(valid, C.sum(axis=1), np.nan)
+    valid &= np.all(np.isfinite(C), axis=1)
+    if valid.sum() < 2:
+        return None, None, np.nan, "all_diverged" if valid.sum() == 0 else "one_sample", sample_cost
+    Xf, Uf = X, U
+    if isinstance(config, REPSPseudoConfig):
+        # the least-squares dynamics of the real samples (zero prior), rolled out with the controller
+        w_real = valid.astype(np.float64)
+        dyn = fit_dynamics(jnp.asarray(np.where(valid[:, None, None], X, 0.0)),
+                           jnp.asarray(np.where(valid[:, None, None], U, 0.0)),
+                           reg=config.dynamics_reg, weights=jnp.asarray(w_real))
+        Xp, Up = reweight.pseudo_rollouts(old, dyn, key, config.pseudo_samples)
+        Cp = np.asarray(costs.evaluate(task.cost, Xp, Up, goal))
+        ok = np.all(np.isfinite(Cp), axis=1) & np.all(np.isfinite(np.asarray(Xp)), axis=(1, 2))
+        Xf = np.concatenate([X, np.asarray(Xp)])
+        Uf = np.concatenate([U, np.asarray(Up)])
+        C = np.concatenate([C, Cp])
+        valid = np.concatenate([valid, ok])
+    S = reweight.cost_terms(np.where(valid[:, None], C, 0.0), config.weighting)
+    W, eta = weights(config, S, valid)
+    Xf = np.where(valid[:, None, None], Xf, 0.0)  # a diverged rollout's states may be inf
+    Uf = np.where(valid[:, None, None], Uf, 0.0)
+    new = reweight.weighted_fit(jnp.asarray(Xf), jnp.asarray(Uf), jnp.asarray(W), jnp.asarray(valid), old,
+                                config.prior_samples, config.min_var)
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in new):
+        return None, W[:N], eta, "nonfinite_update", sample_cost
+    return new, W, eta, "", sample_cost
+
+
+def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
+    """One iteration from rollouts of `policy(...)`. Returns (state, metrics)."""
+    conds = task.train_conditions
+    M, N = traj.diverged.shape
+    if traj.X.shape[:1] != (M,) or traj.X.shape[2:] != (task.T, task.dX) or traj.U.shape[-1] != task.dU:
+        raise ValueError(f"trajectories' X {traj.X.shape} and U {traj.U.shape} do not fit task {task.id} "
+                         f"(M={len(conds)}, T={task.T}, dX={task.dX}, dU={task.dU})")
+    key, *subs = jax.random.split(state.key, M + 1)
+    goals = task.condition_goals(conds)
+    t0 = time.perf_counter()
+    ctrls, out, events = [], {}, []
+    for m, c in enumerate(conds):
+        old = jax.tree.map(lambda a: a[m], state.ctrl)
+        X, U = np.asarray(traj.X[m]), np.asarray(traj.U[m])
+        goal = jnp.asarray(goals[m]) if goals.size else None
+        new, W, eta, event, sample_cost = _one_condition(config, task, goal, old, X, U, traj.diverged[m], subs[m])
+        valid = ~np.asarray(traj.diverged[m], bool)
+        kl = float("nan")
+        if new is not None:
+            Xv = X[valid]
+            mu, sig = Xv.mean(axis=0), np.einsum("nti,ntj->tij", Xv - Xv.mean(axis=0), Xv - Xv.mean(axis=0)) / len(Xv)
+            kl = float(jnp.sum(lqr.kl_per_step(new, old, jnp.asarray(mu), jnp.asarray(sig))))
+        else:
+            events.append(f"cond{m}:{event}")
+            new = old
+        ctrls.append(new)
+        out[f"cond{m}/cost"] = nanmean(sample_cost)
+        out[f"cond{m}/metric"] = nanmean(task.metric(X, U, c)) if valid.any() else float("nan")
+        out[f"cond{m}/kl"] = kl
+        out[f"cond{m}/ess"] = float(np.mean(reweight.effective_samples(W))) if W is not None else float("nan")
+        out[f"cond{m}/eta"] = float(np.nanmean(eta)) if np.any(np.isfinite(eta)) else float("nan")
+        for name, values in task.metric_extras(X, U, c).items():
+            out.setdefault(f"extra/{name}", []).append(float(np.nanmean(values)))
+    ctrl = LinearGaussian(*(jnp.stack(parts) for parts in zip(*ctrls)))
+    metrics = {k: (nanmean(v) if isinstance(v, list) else v) for k, v in out.items()}
+    for k in ("cost", "metric", "kl", "ess", "eta"):
+        metrics[k] = nanmean([out[f"cond{m}/{k}"] for m in range(M)])
+    metrics["events"] = ";".join(events)
+    metrics["time/update_s"] = time.perf_counter() - t0
+    state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + int(np.sum(traj.lengths)), ctrl)
+    return state, metrics
+
+
+PER_CONDITION = ("cost", "metric", "kl", "ess", "eta")
+
+
+def columns(config: Config, task) -> list[str]:
+    extras = [f"extra/{k}" for k in task.extra_metric_names]
+    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in PER_CONDITION]
+    return ["cost", "metric", "kl", "ess", "eta", "events", *extras, "time/update_s", *conds]
+
+
+def headline(config: Config, task) -> list[tuple[str, str]]:
+    return [("cost", "cost"), ("metric", "metric"), ("kl", "kl"), ("ess", "ess")]
+
+
+def curves(config: Config, task) -> list[Curve]:
+    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
+                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
+                for m in range(len(task.train_conditions))]
+    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
