@@ -102,6 +102,8 @@ REGISTRY: dict[str, Entry] = {
               _config.REPSPseudoConfig, "policysearch.algos.reweight"),
         Entry("rwr", "baseline: reward-weighted regression of linear-Gaussian controllers", _config.RWRConfig,
               "policysearch.algos.reweight"),
+        Entry("ilqg", "reference planner: iLQG with the known model (MuJoCo's finite-difference derivatives), no samples",
+              _config.ILQGConfig, "policysearch.algos.ilqg"),
         Entry("cem", "baseline: the cross-entropy method on linear-Gaussian controllers (the elite fraction refitted)",
               _config.CEMConfig, "policysearch.algos.reweight"),
     )

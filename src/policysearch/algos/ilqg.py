@@ -1,0 +1,194 @@
+"""`ilqg`: iLQG with the known model, one plan per training condition (`policysearch.ilqg`;
+docs/maths.md sec. 5). A planner, not a learner: it draws no samples from the task (its
+`samples` and `env_steps` stay 0; `model_steps` counts the control steps it simulated), and
+Levine & Abbeel 2014 (sec. 5.1) show its result as a horizontal line.
+
+Each iteration, per condition not yet converged: linearize the model along the current plan,
+run the regularized backward pass, and line-search the new plan. The plan starts from
+one sample of `lqr`'s initial controller rolled out in the model (seeded by the run's seed). `policy` (what `eval` and
+`render` run) is the plan with its feedback as a linear-Gaussian controller on the task's
+state, K_x = K_s G^+ (G = dx/ds), with a tiny action variance.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from policysearch import ilqg, lingauss, local_lqr
+from policysearch.algos import AlgorithmError, Curve
+from policysearch.arrays import nanmean
+from policysearch.config import ILQGConfig as Config
+from policysearch.lingauss import LinearGaussian
+from policysearch.sampler import LinearGaussianPolicy
+
+NEEDS = ("cost", "model")
+X_AXIS = ("iteration", "iterations")
+
+
+class Error(AlgorithmError):
+    """The planner cannot go on."""
+
+
+class State(NamedTuple):
+    """The plans and the regularization schedule (a pytree; the checkpoint)."""
+
+    iteration: jax.Array  # [] int
+    key: jax.Array  # [2] uint32 (unused: the planner is deterministic)
+    samples: jax.Array  # [] int, always 0: no samples of the task
+    env_steps: jax.Array  # [] int, always 0
+    model_steps: jax.Array  # [] int, control steps simulated in the model
+    U: jax.Array  # [M, T, dU] the plans' actions
+    mu: jax.Array  # [M] regularization
+    delta: jax.Array  # [M] the schedule's current factor
+    done: jax.Array  # [M] bool: converged (mu beyond mu_max)
+    ctrl: LinearGaussian  # [M, T, ...] the plans as controllers on x
+
+
+def _models(task) -> list[ilqg.Model]:
+    # MjData per condition, built once per process (the state is only arrays)
+    cache = task.__dict__.setdefault("_ilqg_models", {})
+    out = []
+    for c in task.train_conditions:
+        if c.name not in cache:
+            cache[c.name] = ilqg.Model(task, c)
+        out.append(cache[c.name])
+    return out
+
+
+def _controller(config: Config, traj: ilqg.Trajectory, K_s: np.ndarray, G: np.ndarray) -> LinearGaussian:
+    dU = traj.U.shape[1]
+    K = np.einsum("tus,tsx->tux", K_s, np.linalg.pinv(G))
+    k = traj.U - np.einsum("tux,tx->tu", K, traj.X)
+    T = len(k)
+    S = np.broadcast_to(config.ctrl_var * np.eye(dU), (T, dU, dU))
+    return jax.tree.map(np.asarray, lingauss.from_covariance(K, k, S))
+
+
+def init(config: Config, task, key: jax.Array) -> State:
+    Us, ctrls = [], []
+    key, sub = jax.random.split(jnp.asarray(key, jnp.uint32))
+    noise = np.asarray(jax.random.normal(sub, (len(task.train_conditions), task.T, task.dU)), np.float64)
+    for m, c, eps in zip(_models(task), task.train_conditions, noise):
+        ctrl0 = jax.tree.map(np.asarray, local_lqr.initial_controller(config, task, c))
+        # one sample of the initial controller: at a symmetric start (the straight swimmer) the
+        # mean's plan is a saddle point with zero gradient, from which iLQG cannot move
+        traj = m.rollout(np.zeros((task.T, task.dU)),
+                         policy=lambda t, x: ctrl0.K[t] @ x + ctrl0.k[t] + ctrl0.chol_S[t] @ eps[t])
+        Us.append(traj.U)
+        G = np.stack([np.eye(task.dX, m.nS)] * task.T)  # placeholder until the first linearization
+        ctrls.append(_controller(config, traj, np.zeros((task.T, task.dU, m.nS)), G))
+    M = len(Us)
+    ctrl = LinearGaussian(*(np.stack(p) for p in zip(*ctrls)))
+    return jax.device_put(State(np.asarray(0), np.asarray(key), np.asarray(0), np.asarray(0),
+                                np.asarray(M * task.T), np.stack(Us), np.full(M, config.mu_init), np.ones(M),
+                                np.zeros(M, bool), ctrl))
+
+
+def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
+    return LinearGaussianPolicy(state.ctrl)
+
+
+def collect(config: Config, task, state: State, sampler, key):
+    """Nothing: the planner uses the model, not samples."""
+    return None
+
+
+def _improve(config: Config, model: ilqg.Model, U: np.ndarray, mu: float, delta: float):
+    """One iLQG iteration from the plan U. Returns (traj, mu, delta, done, alpha, info)."""
+    traj = model.rollout(U)
+    steps = 1
+    if traj.diverged:
+        return traj, traj, mu, delta, True, np.nan, "diverged", steps, None, None
+    A, B, G = model.linearize(traj, config.fd_eps)
+    ls, lu, lss, lus, luu = ilqg.cost_expansion(model, traj, G)
+    J = float(np.sum(traj.cost))
+    while True:
+        gains = ilqg.backward(A, B, ls, lu, lss, lus, luu, mu)
+        if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
+            return traj, traj, mu, delta, True, np.nan, "converged", steps, None, G
+        if gains.ok:
+            for j in range(config.backtracks):
+                alpha = 0.5**j
+                new = model.rollout(U, ref=traj, gains=gains, alpha=alpha)
+                steps += 1
+                expected = -(alpha * gains.dV[0] + alpha**2 * gains.dV[1])
+                fall = J - float(np.sum(new.cost))
+                if not new.diverged and fall > 0 and fall >= config.min_ratio * expected:
+                    delta = min(1.0 / config.mu_factor, delta / config.mu_factor)
+                    mu = mu * delta
+                    mu = 0.0 if mu < config.mu_min else mu
+                    return traj, new, mu, delta, False, alpha, "", steps, gains, G
+        delta = max(config.mu_factor, delta * config.mu_factor)
+        mu = max(config.mu_min, mu * delta)
+        if mu > config.mu_max:
+            return traj, traj, mu, delta, True, np.nan, "converged", steps, None, G
+
+
+def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
+    t0 = time.perf_counter()
+    Us, mus, deltas, dones, ctrls = [], [], [], [], []
+    out, events, model_steps = {}, [], 0
+    for m, (model, c) in enumerate(zip(_models(task), task.train_conditions)):
+        U = np.asarray(state.U[m])
+        mu, delta, done = float(state.mu[m]), float(state.delta[m]), bool(state.done[m])
+        ctrl = jax.tree.map(lambda a: np.asarray(a[m]), state.ctrl)
+        alpha = np.nan
+        if done:
+            traj = new = model.rollout(U)
+            model_steps += task.T
+        else:
+            traj, new, mu, delta, done, alpha, event, steps, gains, G = _improve(config, model, U, mu, delta)
+            model_steps += steps * task.T
+            if event:
+                events.append(f"cond{m}:{event}")
+            if gains is not None:
+                ctrl = _controller(config, new, gains.K, G)
+        Us.append(new.U)
+        mus.append(mu)
+        deltas.append(delta)
+        dones.append(done)
+        ctrls.append(ctrl)
+        out[f"cond{m}/cost"] = float(np.sum(new.cost))
+        out[f"cond{m}/metric"] = float(np.asarray(task.metric(new.X[None], new.U[None], c))[0])
+        out[f"cond{m}/mu"] = mu
+        out[f"cond{m}/alpha"] = alpha
+        for name, values in task.metric_extras(new.X[None], new.U[None], c).items():
+            out.setdefault(f"extra/{name}", []).append(float(np.asarray(values)[0]))
+    M = len(Us)
+    metrics = {k: (nanmean(v) if isinstance(v, list) else v) for k, v in out.items()}
+    for k in ("cost", "metric", "mu", "alpha"):
+        metrics[k] = nanmean([out[f"cond{m}/{k}"] for m in range(M)])
+    metrics["converged"] = float(np.mean(dones))
+    metrics["model_steps"] = int(state.model_steps) + model_steps
+    metrics["events"] = ";".join(events)
+    metrics["time/update_s"] = time.perf_counter() - t0
+    ctrl = LinearGaussian(*(np.stack(p) for p in zip(*ctrls)))
+    state = State(state.iteration + 1, state.key, state.samples, state.env_steps,
+                  np.asarray(int(state.model_steps) + model_steps), np.stack(Us), np.asarray(mus),
+                  np.asarray(deltas), np.asarray(dones), ctrl)
+    return jax.device_put(state), metrics
+
+
+PER_CONDITION = ("cost", "metric", "mu", "alpha")
+
+
+def columns(config: Config, task) -> list[str]:
+    extras = [f"extra/{k}" for k in task.extra_metric_names]
+    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in PER_CONDITION]
+    return ["cost", "metric", "mu", "alpha", "converged", "model_steps", "events", *extras, "time/update_s", *conds]
+
+
+def headline(config: Config, task) -> list[tuple[str, str]]:
+    return [("cost", "cost"), ("metric", "metric"), ("mu", "mu"), ("alpha", "alpha")]
+
+
+def curves(config: Config, task) -> list[Curve]:
+    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
+                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
+                for m in range(len(task.train_conditions))]
+    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
