@@ -40,6 +40,7 @@ def _toml(tmp_path, text: str):
     ({"thresholds": {"peg2d": {"value": 1}}}, "thresholds.peg2d is not one of the SPEC's tasks"),
     ({"task_options": {"reacher2d": ["T=-4"]}}, "task_options.reacher2d"),
     ({"name": "../up"}, "must be letters, digits"),
+    ({"variants": [{"label": "a", "algo": "ilqg", "iterations": 0}]}, "iterations must be an integer >= 1"),
 ])
 def test_a_bad_spec_is_refused_in_one_line_before_any_job(change, message):
     with pytest.raises(InputError, match=message) as e:
@@ -151,3 +152,16 @@ def test_the_readme_spec_and_the_module_docs_spec_are_valid():
     doc = bench.__doc__.split("A SPEC is a TOML file:\n\n", 1)[1].split("\n\n", 1)[0]
     spec = bench.parse_spec(tomllib.loads("\n".join(line[4:] for line in doc.splitlines())))
     assert spec.variants[0].paper == {"peg2d": 80.0} and spec.task_options == {"peg2d": ("T=150",)}
+
+
+def test_a_planner_variant_runs_its_iterations_and_is_drawn_as_a_line(tmp_path):
+    spec = bench.parse_spec({**SPEC, "tasks": ["pointmass"], "thresholds": {"pointmass": {"value": 0.05}},
+                             "variants": [{"label": "ilqg", "algo": "ilqg", "iterations": 3},
+                                          {"label": "cem", "algo": "cem", "settings": {"samples": 4}}]})
+    results = bench.execute(bench.jobs(spec, tmp_path / "sweep"), serial=True)
+    assert [r["status"] for r in results] == ["done", "done"], [r["error"] for r in results]
+    planner = results[0]["rows"]
+    assert len(planner) == 3 and all(int(r["samples"]) == 0 for r in planner)  # no budget of samples to grow to
+    assert int(results[1]["rows"][-1]["samples"]) >= spec.budget
+    page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))
+    assert "| ilqg | 1 of 1 |" in page and "planner, no samples: reached (1 of 1)" in page

@@ -18,6 +18,10 @@ A SPEC is a TOML file:
     algo = "lqr"
     settings = { samples = 5 }          # as the algorithm's --ALGO.* options (nested: tables)
     paper = { peg2d = 80 }              # optional: the paper's samples to the threshold, per task
+    [[variants]]                        # a planner that draws no samples (ilqg): a fixed number
+    label = "ilqg"                      # of iterations, drawn as a horizontal line at its final
+    algo = "ilqg"                       # metric
+    iterations = 30
 
 Everything in a SPEC is checked before any job starts: an unknown key, task, algorithm or
 setting, or a value out of range, is one line (`InputError`). Every job runs into its own
@@ -55,7 +59,7 @@ from policysearch.errors import InputError
 
 X_COLUMNS = ("samples", "env_steps")
 SPEC_KEYS = {"name", "tasks", "seeds", "budget", "x", "metric", "task_options", "thresholds", "variants"}
-VARIANT_KEYS = {"label", "algo", "settings", "paper"}
+VARIANT_KEYS = {"label", "algo", "settings", "paper", "iterations"}
 RAY_HINT = "Ray is not installed; install it with: pip install 'policysearch[ray]'"
 
 
@@ -69,6 +73,7 @@ class Variant:
     algo: str
     config: Any  # the algorithm's config dataclass, settings applied
     paper: dict[str, float]  # task -> the paper's samples to the threshold
+    iterations: int | None = None  # a planner's fixed iterations (its x stays 0): a horizontal line
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +107,7 @@ class Job:
     config: TrainConfig  # iterations: grown to the budget by run_job
     budget: int
     x: str
+    iterations: int | None = None  # run exactly these iterations instead (a planner)
 
     @property
     def key(self) -> tuple[str, str, int]:
@@ -213,7 +219,11 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
         paper = v.get("paper", {})
         if not isinstance(paper, dict) or not all(isinstance(p, (int, float)) for p in paper.values()):
             raise SpecError(f"{where}: paper must be a table of task = samples")
-        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}))
+        iterations = v.get("iterations")
+        if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool)
+                                       or iterations < 1):
+            raise SpecError(f"{where}: iterations must be an integer >= 1, got {iterations!r}")
+        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}, iterations))
     labels = [v.label for v in variants]
     if len(set(labels)) != len(labels):
         raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
@@ -247,7 +257,7 @@ def jobs(spec: Spec, root: Path) -> list[Job]:
                 run_dir = Path(root) / spec.name / _slug(task) / v.label / f"s{seed}"
                 cfg = TrainConfig(task=task, task_options=spec.task_options.get(task, ()), algo=v.algo,
                                   iterations=1, seed=seed, out=run_dir, algo_config=v.config)
-                out.append(Job(task, v.label, seed, run_dir, cfg, spec.budget, spec.x))
+                out.append(Job(task, v.label, seed, run_dir, cfg, spec.budget, spec.x, v.iterations))
     return out
 
 
@@ -268,6 +278,11 @@ def run_job(job: Job) -> dict:
     metrics = job.out / "metrics.csv"
     try:
         rows = read_metrics(metrics) if metrics.exists() else []
+        if job.iterations is not None:  # a planner: its iterations, not a budget of samples
+            if len(rows) < job.iterations:
+                train(dataclasses.replace(job.config, iterations=job.iterations), console=Console(file=io.StringIO()))
+                rows = read_metrics(metrics)
+            return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0}
         while not rows or float(rows[-1][job.x]) < job.budget:
             done = float(rows[-1][job.x]) if rows else 0.0
             per = float(rows[-1][job.x]) - float(rows[-2][job.x]) if len(rows) > 1 else done
@@ -386,7 +401,9 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
             curves = [curve(r["rows"], spec.x, spec.metric) for r in done]
             curves = [c for c in curves if c[0].size]
             finals = [c[1][-1] for c in curves]
-            if curves:
+            if curves and v.iterations is not None:  # a planner: its final metric across the figure
+                ax.axhline(float(np.median(finals)), color="black", linewidth=1.5, label=f"{v.label} (planner)")
+            elif curves:
                 grid = np.unique(np.concatenate([c[0] for c in curves]))
                 ys = np.stack([on_grid(*c, grid) for c in curves])
                 with warnings.catch_warnings():  # a grid point no seed has reached yet: nan
@@ -396,7 +413,11 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
                 ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
             q = np.nanpercentile(finals, [50, 25, 75]) if finals else [np.nan] * 3
             row = [v.label, f"{len(done)} of {len(spec.seeds)}", f"{_fmt(q[0])} ({_fmt(q[1])} to {_fmt(q[2])})"]
-            if th:
+            if th and v.iterations is not None:
+                reached = [f for f in finals if np.isfinite(f) and th.reached(f)]
+                row += [f"planner, no samples: {'reached' if len(reached) * 2 > len(finals) else 'not reached'} "
+                        f"({len(reached)} of {len(finals)})", _fmt(v.paper.get(task, float("nan")))]
+            elif th:
                 hits = [to_threshold(r["rows"], spec.x, spec.metric, th) for r in done]
                 reached = [h for h in hits if np.isfinite(h)]
                 row += [f"{_fmt(float(np.median(hits))) if len(reached) * 2 > len(hits) else 'not reached'} "
