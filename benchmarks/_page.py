@@ -11,6 +11,19 @@ from rich.console import Console
 from policysearch.run import TrainConfig, read_metrics, train
 
 
+def replace_section(path: Path, section: list[str], heading: str) -> None:
+    """Puts `section` (its first line a heading starting with `heading`) in place of that
+    section of the markdown file at path (up to the next '## '), or at its end if it has none."""
+    lines = path.read_text().splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith(heading)), None)
+    if start is None:
+        lines += [""] + section
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        lines[start:end] = section
+    path.write_text("\n".join(lines).rstrip("\n") + "\n")
+
+
 def emit(lines: list[str], write: str | None, console: Console) -> None:
     """Prints the page's markdown lines and, with a path, writes them there."""
     text = "\n".join(lines)

@@ -30,6 +30,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from _page import replace_section
+
 from policysearch import tasks
 from policysearch.algos import trpo
 from policysearch.config import SamplerConfig, TRPOConfig
@@ -135,19 +137,6 @@ def markdown_section() -> list[str]:
             "| what | steps/s | of the floor (range) |", "|---|---:|---:|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
-def replace_section(path: Path, section: list[str]) -> None:
-    """Puts `section` (its first line a '## trpo sampling' heading) in place of that section of
-    the markdown file at path, or at its end if it has none."""
-    lines = path.read_text().splitlines()
-    start = next((i for i, line in enumerate(lines) if line.startswith("## trpo sampling")), None)
-    if start is None:
-        lines += [""] + section
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        lines[start:end] = section
-    path.write_text("\n".join(lines).rstrip("\n") + "\n")
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="Hopper-v5")
@@ -157,7 +146,7 @@ def main() -> None:
                    "(docs/benchmarks.md; Hopper-v5 and the defaults)")
     args = p.parse_args()
     if args.write:
-        replace_section(Path(args.write), markdown_section())
+        replace_section(Path(args.write), markdown_section(), "## trpo sampling")
         print(f"wrote its section of {args.write}")
         return
     title, rows, _ = measure(args.env, args.steps, args.envs)

@@ -207,3 +207,37 @@ def test_weighted_fit_prior_weighs_as_many_samples_as_prior_samples():
     np.testing.assert_allclose(new.K[0, 0, 0], K, rtol=1e-10)
     r = u - u.mean() - K * (x - x.mean())
     np.testing.assert_allclose(new.S[0, 0, 0], (n * np.sum(r**2) / (n - 1) + n0 * 2.0) / (n + n0), rtol=1e-10)
+
+
+@pytest.mark.parametrize("algo", ["cem-net", "rwr-net"])
+def test_network_baseline_learns_pointmass_and_resumes_exactly(algo, tmp_path):
+    from policysearch import algos
+    from policysearch.config import PolicyConfig
+
+    cfg = algos.entry(algo).config_cls(samples=10, policy=PolicyConfig(width=32, steps=300))
+    kw = dict(task="pointmass-v0", algo=algo, seed=0, algo_config=cfg)
+    train(TrainConfig(iterations=6, out=tmp_path / "a", **kw))
+    rows = read_metrics(tmp_path / "a" / "metrics.csv")
+    # the network alone (its mean) ends nearer the origin than the first fit to the initial controllers
+    assert float(rows[-1]["policy/train_metric"]) < 0.7 * float(rows[0]["policy/train_metric"]), \
+        [r["policy/train_metric"] for r in rows]
+    train(TrainConfig(iterations=2, out=tmp_path / "b", **kw))
+    train(TrainConfig(iterations=6, out=tmp_path / "b", **kw))
+    assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
+
+
+def test_network_refit_noise_is_the_weighted_residual_std():
+    from policysearch import policy as pol
+    from policysearch.algos import reweight_net
+    from policysearch.config import PolicyConfig
+
+    config = PolicyConfig(width=8, depth=1, steps=0)  # no Adam steps: the mean stays the initial network's
+    params = pol.init(config, 3, 2, jax.random.PRNGKey(0))
+    rng = np.random.default_rng(9)
+    obs, target = jnp.asarray(rng.normal(size=(50, 3))), jnp.asarray(rng.normal(size=(50, 2)))
+    w = jnp.asarray(rng.uniform(size=50))
+    new, _, _, _ = reweight_net._fit(config, params, pol.optimizer(config).init(params.net), obs, target, w,
+                                     jax.random.PRNGKey(1), 1e-3)
+    r = np.asarray(pol.mean(config, new, obs)) - np.asarray(target)
+    np.testing.assert_allclose(new.std, np.sqrt((np.asarray(w) @ r**2) / np.asarray(w).sum()), rtol=1e-10)
+    np.testing.assert_allclose(pol.mean(config, new, obs), pol.mean(config, params, obs), atol=1e-10)  # re-whitening keeps the function

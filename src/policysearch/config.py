@@ -387,6 +387,58 @@ class GPSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ReweightNetConfig(InitialControllerConfig):
+    """The reweighting baselines on a neural-network policy (`algos/reweight_net.py`;
+    docs/maths.md sec. 5.1), paper 3's Figure 2: each iteration rolls out the network with its
+    noise, weights the samples by their cost as `cem`/`rwr` do, and refits it by weighted
+    maximum likelihood: the weighted regression of the actions taken on the observations,
+    then the weighted residual variance as its noise. The first iteration samples `lqr`'s
+    initial controllers, as `mdgps` does (for the walker, paper 3 initialized CEM and RWR from
+    samples of the demonstration's controller)."""
+
+    samples: int = 20  # rollouts per condition per iteration (paper 3: 20 and 100)
+    weighting: Literal["episode", "cost_to_go"] = "episode"  # as for cem and rwr
+    policy: PolicyConfig = PolicyConfig()
+    min_std: float = 1e-3  # floor of the refitted noise's standard deviation
+    eval_rollouts: int = 1  # rollouts of the network's mean per condition in `evaluate` (0: none)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [
+            ("samples", self.samples >= 2, ">= 2"),
+            ("min_std", self.min_std > 0, "> 0"),
+            ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
+        ])
+        _choice(self.section, self, "weighting", ("episode", "cost_to_go"))
+
+
+@dataclasses.dataclass(frozen=True)
+class CEMNetConfig(ReweightNetConfig):
+    """`cem-net`: the cross-entropy method on a network policy (the elite fraction refitted)."""
+
+    section: ClassVar[str] = "cem-net."
+
+    elite_frac: float = 0.2  # fraction of each condition's samples refitted (at least 2)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("elite_frac", 0 < self.elite_frac <= 1, "in (0, 1]")])
+
+
+@dataclasses.dataclass(frozen=True)
+class RWRNetConfig(ReweightNetConfig):
+    """`rwr-net`: reward-weighted regression of a network policy."""
+
+    section: ClassVar[str] = "rwr-net."
+
+    beta: float = 10.0  # inverse temperature on the cost range of each condition's batch
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("beta", self.beta > 0, "> 0")])
+
+
+@dataclasses.dataclass(frozen=True)
 class TRPOConfig:
     """`trpo`: trust-region policy optimization (Schulman et al. 2015; docs/maths.md sec. 4)
     with a Gaussian MLP policy, single-path rollouts with a learned value function and GAE,

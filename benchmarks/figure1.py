@@ -1,0 +1,121 @@
+"""Paper 3's Figure 1 reproduced: the sweep of `benchmarks/specs/paper3-figure1.toml` (lqr
+with and without the GMM prior against REPS, REPS 20+500, CEM, RWR and iLQG with the known
+model, on linear-Gaussian controllers), its page, and the paper's claims judged on it.
+
+    python benchmarks/figure1.py [--runs runs/bench] [--write docs/figure1.md]
+
+It runs (or reuses: a finished job is read) the SPEC's jobs through `policysearch.bench`, in
+this process; `policysearch bench benchmarks/specs/paper3-figure1.toml --out runs/bench` makes
+the same runs on Ray. `make results` puts this part into docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+
+from _page import emit
+
+from policysearch import bench
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure1.toml"
+OURS = "lqr-gmm-5"
+BASELINES = ("reps", "reps-pseudo", "cem", "rwr")  # the model-free comparison methods (algorithm names)
+
+
+def _median_hit(spec, results, task, label) -> float:
+    """The median over seeds of the samples to the task's threshold (inf when most seeds never reach it)."""
+    th = spec.thresholds[task]
+    hits = [bench.to_threshold(r["rows"], spec.x, spec.metric, th) for r in results
+            if r["key"][0] == task and r["key"][1] == label and r["status"] == "done"]
+    reached = [h for h in hits if np.isfinite(h)]
+    return float(np.median(hits)) if hits and len(reached) * 2 > len(hits) else float("inf")
+
+
+def _finals(results, task, label) -> list[float]:
+    return [float(r["rows"][-1]["metric"]) for r in results
+            if r["key"][0] == task and r["key"][1] == label and r["status"] == "done" and r["rows"]]
+
+
+def _best(spec, results, task, label) -> list[float]:
+    """Each seed's best metric over its run (the lowest distance, or the longest swim)."""
+    th = spec.thresholds[task]
+    out = []
+    for r in results:
+        if r["key"][0] == task and r["key"][1] == label and r["status"] == "done":
+            ys = bench.curve(r["rows"], spec.x, spec.metric)[1]
+            ys = ys[np.isfinite(ys)]
+            if ys.size:
+                out.append(float(ys.min() if th.below else ys.max()))
+    return out
+
+
+def claims(spec, results) -> list[str]:
+    """The table of paper 3's Figure 1 claims, each judged on the sweep."""
+    baselines = [v.label for v in spec.variants if v.algo in BASELINES]
+    rows = []
+    for task in spec.tasks:
+        ours = _median_hit(spec, results, task, OURS)
+        others = {label: _median_hit(spec, results, task, label) for label in baselines}
+        beaten = [label for label, h in others.items() if h <= ours]
+        fmt = lambda h: "never" if not np.isfinite(h) else f"{h:,.0f}"  # noqa: E731
+        holds = np.isfinite(ours) and not beaten
+        rows.append((f"{task}: {OURS} reaches the threshold with fewer samples than every baseline",
+                     f"{OURS}: {fmt(ours)}; the fastest baseline: "
+                     + (min(((fmt(h), label) for label, h in others.items()), key=lambda p: others[p[1]])[1]
+                        + f" {fmt(min(others.values()))}" if others else "-"),
+                     "holds" if holds else "does not hold" + (f" ({', '.join(beaten)} as fast or faster)" if beaten else "")))
+    if "peg3d" in spec.tasks:
+        th = spec.thresholds["peg3d"]
+        inserted = [label for label in baselines if any(th.reached(b) for b in _best(spec, results, "peg3d", label))]
+        rows.append(("peg3d: no baseline inserts the peg (no seed of any baseline ever within the threshold)",
+                     ", ".join(f"{label} {min(_best(spec, results, 'peg3d', label), default=float('nan')):.3f}"
+                               for label in baselines),
+                     "holds" if not inserted else f"does not hold ({', '.join(inserted)})"))
+        ours, ilqg = _finals(results, "peg3d", OURS), _finals(results, "peg3d", "ilqg")
+        if ours and ilqg:
+            a, b = float(np.median(ours)), float(np.median(ilqg))
+            rows.append(("peg3d: lqr beats iLQG with the known model (final distance, median over seeds)",
+                         f"{OURS} {a:.3f}, ilqg {b:.3f}", "holds" if a < b else "does not hold"))
+    if "swimmer" in spec.tasks:
+        best = {label: _best(spec, results, "swimmer", label) for label in baselines if "cem" in label or "rwr" in label}
+        rows.append(("swimmer: the model-free methods cannot initiate forward motion (sec. 5.1); with networks "
+                     "and 100 samples RWR reached 0.5 m after 4000 samples and CEM 2.1 m after 3000 (sec. 5.2)",
+                     "; ".join(f"{label} {np.median(v):.2f} m" for label, v in best.items() if v)
+                     + f" (best distance within {spec.budget:,} samples, median)", "reported"))
+    lines = ["### Paper 3's claims on Figure 1, judged on this sweep", "",
+             "| claim | ours | verdict |", "|---|---|---|"]
+    return lines + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
+
+
+def part(runs: Path, img_dir: Path, console: Console) -> list[str]:
+    """The page's markdown: the sweep's figures and tables, then the claims."""
+    spec = bench.load_spec(SPEC)
+    job_list = bench.jobs(spec, runs)
+    results = bench.execute(job_list, serial=True,
+                            progress=lambda r: console.print(f"{r['key']}: {r['status']} ({r['seconds']:.0f} s)"))
+    page = bench.page(spec, results, img_dir, "img")
+    page[0] = "# Paper 3, Figure 1: linear-Gaussian controllers against the baselines"
+    page[2:2] = [f"`policysearch bench benchmarks/specs/paper3-figure1.toml` (or `python benchmarks/figure1.py`). "
+                 "`samples` counts the rollouts of every training condition together; the thresholds are the SPEC's "
+                 "(peg inserted within 0.1, octopus within 0.05, swimmer past 0.5 m). iLQG draws no samples: its "
+                 "line is its final plan. PILCO is not in the library yet.", ""]
+    return page + claims(spec, results)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "bench")
+    p.add_argument("--write", metavar="PATH")
+    args = p.parse_args(argv)
+    console = Console()
+    img = (Path(args.write).parent if args.write else ROOT / "runs" / "bench") / "img"
+    emit(part(args.runs, img, console), args.write, console)
+
+
+if __name__ == "__main__":
+    main()
