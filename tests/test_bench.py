@@ -165,3 +165,14 @@ def test_a_planner_variant_runs_its_iterations_and_is_drawn_as_a_line(tmp_path):
     assert int(results[1]["rows"][-1]["samples"]) >= spec.budget
     page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))
     assert "| ilqg | 1 of 1 |" in page and "planner, no samples: reached (1 of 1)" in page
+
+
+@pytest.mark.parametrize("name", ["paper3-figure1", "paper3-figure2"])
+def test_the_shipped_paper_specs_are_valid(name):
+    from pathlib import Path
+
+    spec = bench.load_spec(Path(__file__).resolve().parent.parent / "benchmarks" / "specs" / f"{name}.toml")
+    assert len(spec.seeds) == 3 and spec.x == "samples"
+    algos_used = {v.algo for v in spec.variants}
+    assert algos_used >= ({"lqr", "reps", "reps-pseudo", "cem", "rwr", "ilqg"} if name.endswith("1")
+                          else {"mdgps", "gps", "cem-net", "rwr-net"})
