@@ -1,5 +1,6 @@
 """The papers' results, reproduced: paper 3's network policies (tasks x algorithms x seeds,
-curves and targets), then paper 1's trpo (Gymnasium at 1M steps, the wall time beside
+curves and targets), paper 3's Figure 1 against the baselines (`benchmarks/figure1.py`), then
+paper 1's trpo (Gymnasium at 1M steps, the wall time beside
 sb3-contrib from `make compare`, vine against single path with GIFs of the gaits).
 
 Each job is an ordinary `policysearch train` run (through `policysearch.run.train`) into its
@@ -328,6 +329,8 @@ def main(argv=None) -> None:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="where the jobs' run directories go")
     p.add_argument("--write", metavar="PATH", help="write the markdown page (docs/results.md) and its figures")
     p.add_argument("--no-trpo", action="store_true", help="leave out paper 1's part (trpo)")
+    p.add_argument("--no-figure1", action="store_true",
+                   help="leave out paper 3's Figure 1 (the baselines' sweep, benchmarks/figure1.py)")
     args = p.parse_args(argv)
     console = Console()
     lines = [
@@ -381,6 +384,11 @@ def main(argv=None) -> None:
         if task == "swimmer":
             lines += [swimmer_reference(), ""]
     lines += claims_table(task_met, swim)
+    if not args.no_figure1:
+        import figure1
+
+        img = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "bench" / "img"
+        lines += figure1.part(ROOT / "runs" / "bench", img, console)
     if not args.no_trpo:
         lines += trpo_part(args, console)
     lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "

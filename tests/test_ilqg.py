@@ -2,7 +2,6 @@
 quadratic problem, MuJoCo's chained derivatives against perturbed rollouts, and the planner
 on tasks."""
 
-import jax
 import numpy as np
 import pytest
 
