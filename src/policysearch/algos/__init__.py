@@ -70,6 +70,22 @@ class Curve(NamedTuple):
     style: str = "main"  # "main" (thick), "thin" (per condition), "dashed" (test conditions)
 
 
+def controller_curves(task) -> list[Curve]:
+    """The learning curve of algorithms with one controller per condition: the task's metric
+    and the total cost, per condition (thin) and their means."""
+    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
+                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
+                for m in range(len(task.train_conditions))]
+    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
+
+
+def condition_columns(task, head: list[str], per_condition: tuple[str, ...]) -> list[str]:
+    """metrics.csv columns: `head`, the task's extras, `time/update_s`, then cond<m>/<name>."""
+    extras = [f"extra/{k}" for k in task.extra_metric_names]
+    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in per_condition]
+    return [*head, *extras, "time/update_s", *conds]
+
+
 @dataclasses.dataclass(frozen=True)
 class Entry:
     """A registered algorithm: name, one-line summary, config class and module path."""

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from policysearch import ilqg, lingauss, local_lqr
-from policysearch.algos import AlgorithmError, Curve
+from policysearch.algos import AlgorithmError, Curve, condition_columns, controller_curves
 from policysearch.arrays import nanmean
 from policysearch.config import ILQGConfig as Config
 from policysearch.lingauss import LinearGaussian
@@ -178,9 +178,8 @@ PER_CONDITION = ("cost", "metric", "mu", "alpha")
 
 
 def columns(config: Config, task) -> list[str]:
-    extras = [f"extra/{k}" for k in task.extra_metric_names]
-    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in PER_CONDITION]
-    return ["cost", "metric", "mu", "alpha", "converged", "model_steps", "events", *extras, "time/update_s", *conds]
+    head = ["cost", "metric", "mu", "alpha", "converged", "model_steps", "events"]
+    return condition_columns(task, head, PER_CONDITION)
 
 
 def headline(config: Config, task) -> list[tuple[str, str]]:
@@ -188,7 +187,4 @@ def headline(config: Config, task) -> list[tuple[str, str]]:
 
 
 def curves(config: Config, task) -> list[Curve]:
-    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
-                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
-                for m in range(len(task.train_conditions))]
-    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
+    return controller_curves(task)

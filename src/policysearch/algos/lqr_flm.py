@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from policysearch import local_lqr
-from policysearch.algos import AlgorithmError, Curve
+from policysearch.algos import AlgorithmError, Curve, controller_curves
 from policysearch.config import LQRFLMConfig as Config
 from policysearch.sampler import LinearGaussianPolicy, Trajectories
 
@@ -82,7 +82,4 @@ def headline(config: Config, task) -> list[tuple[str, str]]:
 
 
 def curves(config: Config, task) -> list[Curve]:
-    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
-                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
-                for m in range(len(task.train_conditions))]
-    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
+    return controller_curves(task)

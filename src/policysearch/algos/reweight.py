@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from policysearch import costs, local_lqr, lqr, reweight
-from policysearch.algos import AlgorithmError, Curve
+from policysearch.algos import AlgorithmError, Curve, condition_columns, controller_curves
 from policysearch.arrays import nanmean
 from policysearch.config import CEMConfig, REPSConfig, REPSPseudoConfig, ReweightConfig, RWRConfig
 from policysearch.dynamics import fit_dynamics
@@ -163,9 +163,7 @@ PER_CONDITION = ("cost", "metric", "kl", "ess", "eta")
 
 
 def columns(config: Config, task) -> list[str]:
-    extras = [f"extra/{k}" for k in task.extra_metric_names]
-    conds = [f"cond{m}/{k}" for m in range(len(task.train_conditions)) for k in PER_CONDITION]
-    return ["cost", "metric", "kl", "ess", "eta", "events", *extras, "time/update_s", *conds]
+    return condition_columns(task, ["cost", "metric", "kl", "ess", "eta", "events"], PER_CONDITION)
 
 
 def headline(config: Config, task) -> list[tuple[str, str]]:
@@ -173,7 +171,4 @@ def headline(config: Config, task) -> list[tuple[str, str]]:
 
 
 def curves(config: Config, task) -> list[Curve]:
-    per_cond = [Curve(f"cond{m}/{k}", f"c{m}", panel, "thin")
-                for k, panel in (("metric", task.metric_name), ("cost", "total cost"))
-                for m in range(len(task.train_conditions))]
-    return per_cond + [Curve("metric", "mean", task.metric_name), Curve("cost", "mean", "total cost")]
+    return controller_curves(task)
