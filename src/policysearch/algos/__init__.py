@@ -112,20 +112,20 @@ REGISTRY: dict[str, Entry] = {
               "controllers kept in agreement by multipliers on their KL", _config.GPSConfig, "policysearch.algos.gps"),
         Entry("trpo", "trust-region policy optimization of a neural-network policy from rewards, single-path "
               "(GAE) or vine (branch rollouts)", _config.TRPOConfig, "policysearch.algos.trpo"),
+        Entry("cem", "baseline: the cross-entropy method on linear-Gaussian controllers (the elite fraction refitted)",
+              _config.CEMConfig, "policysearch.algos.reweight"),
+        Entry("rwr", "baseline: reward-weighted regression of linear-Gaussian controllers", _config.RWRConfig,
+              "policysearch.algos.reweight"),
         Entry("reps", "baseline: episodic relative entropy policy search on linear-Gaussian controllers "
               "(a KL bound between successive sample distributions)", _config.REPSConfig, "policysearch.algos.reweight"),
         Entry("reps-pseudo", "baseline: REPS (20 + 500), with pseudo-samples from linear dynamics fitted to the real ones",
               _config.REPSPseudoConfig, "policysearch.algos.reweight"),
-        Entry("rwr", "baseline: reward-weighted regression of linear-Gaussian controllers", _config.RWRConfig,
-              "policysearch.algos.reweight"),
         Entry("cem-net", "baseline: the cross-entropy method on a neural-network policy", _config.CEMNetConfig,
               "policysearch.algos.reweight_net"),
         Entry("rwr-net", "baseline: reward-weighted regression of a neural-network policy", _config.RWRNetConfig,
               "policysearch.algos.reweight_net"),
         Entry("ilqg", "reference planner: iLQG with the known model (MuJoCo's finite-difference derivatives), no samples",
               _config.ILQGConfig, "policysearch.algos.ilqg"),
-        Entry("cem", "baseline: the cross-entropy method on linear-Gaussian controllers (the elite fraction refitted)",
-              _config.CEMConfig, "policysearch.algos.reweight"),
     )
 }
 
