@@ -58,14 +58,15 @@ def claims(spec, results) -> list[str]:
     """The table of paper 3's Figure 1 claims, each judged on the sweep."""
     baselines = [v.label for v in spec.variants if v.algo in BASELINES]
     rows = []
+    samplers = [v.label for v in spec.variants if v.iterations is None and v.label != OURS]  # lqr-20 too
     for task in spec.tasks:
         ours = _median_hit(spec, results, task, OURS)
-        others = {label: _median_hit(spec, results, task, label) for label in baselines}
+        others = {label: _median_hit(spec, results, task, label) for label in samplers}
         beaten = [label for label, h in others.items() if h <= ours]
         fmt = lambda h: "never" if not np.isfinite(h) else f"{h:,.0f}"  # noqa: E731
         holds = np.isfinite(ours) and not beaten
-        rows.append((f"{task}: {OURS} reaches the threshold with fewer samples than every baseline",
-                     f"{OURS}: {fmt(ours)}; the fastest baseline: "
+        rows.append((f"{task}: {OURS} (the GMM prior) reaches the threshold with the fewest samples",
+                     f"{OURS}: {fmt(ours)}; the fastest other: "
                      + (min(((fmt(h), label) for label, h in others.items()), key=lambda p: others[p[1]])[1]
                         + f" {fmt(min(others.values()))}" if others else "-"),
                      "holds" if holds else "does not hold" + (f" ({', '.join(beaten)} as fast or faster)" if beaten else "")))
