@@ -124,3 +124,17 @@ def test_resume_names_the_settings_that_differ(tmp_path):
     assert ((out / "config.json").read_text(), (out / "metrics.csv").read_text()) == before  # nothing overwritten
     saved = json.loads(before[0])
     assert "mdgps" not in saved and saved["lqr"]["kl_step"] == 1.0  # other algorithms' settings play no part
+
+
+def test_a_setting_added_after_the_run_started_resumes_at_its_default(tmp_path):
+    from policysearch.algos import lqr_flm
+
+    out = tmp_path / "run"
+    train(TrainConfig(iterations=1, seed=0, out=out))
+    saved = json.loads((out / "config.json").read_text())
+    del saved["lqr"]["dual_iters"]  # as if the run had been made before the setting existed
+    (out / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match=r"lqr.dual_iters: \(unset\) -> 20"):
+        train(TrainConfig(iterations=2, seed=0, out=out, algo_config=lqr_flm.Config(dual_iters=20)))
+    train(TrainConfig(iterations=2, seed=0, out=out))  # the default behaves as the run did
+    assert len(read_metrics(out / "metrics.csv")) == 2

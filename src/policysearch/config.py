@@ -461,7 +461,8 @@ class TRPOConfig:
     max_kl: float = 0.01  # delta: the bound on the mean KL(pi_old || pi_new) per step
     cg_iters: int = 10  # conjugate-gradient iterations
     cg_damping: float = 0.1  # added to the Fisher matrix's diagonal
-    backtracks: int = 10  # line-search candidates: the full step times 0.5^j, j < backtracks
+    backtracks: int = 10  # line-search candidates: the full step times backtrack_ratio^j, j < backtracks
+    backtrack_ratio: float = 0.5  # the line search's shrink factor (rllab and sb3-contrib: 0.8)
     gamma: float = 0.99  # discount
     gae_lambda: float = 0.95  # single path: GAE's lambda
     vf_epochs: int = 10  # single path: passes of Adam over the batch for the value function
@@ -489,6 +490,7 @@ class TRPOConfig:
             ("cg_iters", self.cg_iters >= 1, ">= 1"),
             ("cg_damping", self.cg_damping >= 0, ">= 0"),
             ("backtracks", self.backtracks >= 1, ">= 1"),
+            ("backtrack_ratio", 0 < self.backtrack_ratio < 1, "in (0, 1)"),
             ("gamma", 0 < self.gamma <= 1, "in (0, 1]"),
             ("gae_lambda", 0 <= self.gae_lambda <= 1, "in [0, 1]"),
             ("vf_epochs", self.vf_epochs >= 0, ">= 0"),

@@ -108,15 +108,22 @@ IGNORED_ON_RESUME = ("iterations", "out", "resume", "task_options")
 (the task compares as built, under task_config)."""
 
 
-def _differences(saved: dict, new: dict, prefix: str = "") -> list[str]:
-    """'key: old -> new' for every setting that differs (nested keys dotted)."""
+def _differences(saved: dict, new: dict, prefix: str = "", defaults: dict | None = None) -> list[str]:
+    """'key: old -> new' for every setting that differs (nested keys dotted). A setting the
+    saved config lacks (it was added to the library after the run started) is no difference
+    when the new config holds its default (`defaults`, the same layout), which behaves as the
+    run did."""
     out = []
+    defaults = defaults or {}
     for k in sorted(set(saved) | set(new)):
         if not prefix and k in IGNORED_ON_RESUME:
             continue
         a, b = saved.get(k, "(unset)"), new.get(k, "(unset)")
         if isinstance(a, dict) and isinstance(b, dict):
-            out += _differences(a, b, f"{prefix}{k}.")
+            sub = defaults.get(k) if isinstance(defaults.get(k), dict) else {}
+            out += _differences(a, b, f"{prefix}{k}.", sub)
+        elif a == "(unset)" and k in defaults and defaults[k] == b:
+            continue
         elif a != b:
             out.append(f"{prefix}{k}: {a} -> {b}")
     return out
@@ -250,7 +257,9 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
     wall = 0.0
     if cfg.resume and checkpoint.exists(ckpt):
         saved = _read_config(out / "config.json", "resume from")
-        diff = _differences(saved, resolved)
+        section = algos.entry(cfg.algo).section
+        defaults = {section: resolved_config(dataclasses.replace(cfg, algo_config=None), task)[section]}
+        diff = _differences(saved, resolved, defaults=defaults)
         if diff:
             raise ConfigMismatchError(
                 f"{out} holds a run with a different configuration ({'; '.join(diff)}); pass a new --out or "

@@ -245,6 +245,7 @@ def _flat(params: pol.PolicyParams):
 
 @functools.partial(jax.jit, static_argnames=("net", "cg_iters", "backtracks", "vine"))
 def _policy_step(net, params: pol.PolicyParams, obs, actions, signal, weight, max_kl, cg_iters, damping, backtracks,
+                 backtrack_ratio,
                  vine: bool):
     """One trust-region step. Single path: obs [n, dO], actions [n, dU], signal = advantages
     [n], weight [n] (0: padding). Vine: obs [S, dO], actions [S, K, dU], signal = Q [S, K],
@@ -283,7 +284,7 @@ def _policy_step(net, params: pol.PolicyParams, obs, actions, signal, weight, ma
     step = trpo.max_step(direction, fvp(direction), max_kl)
     finite = jnp.all(jnp.isfinite(step)) & jnp.all(jnp.isfinite(g))
     step = jnp.where(finite, step, 0.0)
-    res = trpo.line_search(surrogate, kl_fn, theta0, step, max_kl, backtracks)
+    res = trpo.line_search(surrogate, kl_fn, theta0, step, max_kl, backtracks, backtrack_ratio)
     mnet, log_std = unravel(res.theta)
     new = params._replace(net=mnet, std=jnp.exp(log_std))
     stats = {"kl": res.kl, "line_search_ok": res.accepted.astype(jnp.float64), "step_fraction": res.fraction,
@@ -427,14 +428,15 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         q = np.where(ok_states[:, None], q, 0.0)
         new, stats = _policy_step(net, params, jnp.asarray(batch.obs), jnp.asarray(batch.actions), jnp.asarray(q),
                                   jnp.asarray(ok_states, float), config.max_kl, config.cg_iters, config.cg_damping,
-                                  config.backtracks, True)
+                                  config.backtracks, config.backtrack_ratio, True)
         metrics["branch_steps"] = int(batch.branch_steps)
     else:
         a = adv[rows, cols]
         if n_valid > 1:
             a = (a - a.mean()) / max(float(a.std()), 1e-8)
         new, stats = _policy_step(net, params, flat_obs, flat_act, jnp.asarray(pad(a)), jnp.asarray(w),
-                                  config.max_kl, config.cg_iters, config.cg_damping, config.backtracks, False)
+                                  config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
+                                  config.backtrack_ratio, False)
     # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
     vf_steps = config.vf_epochs * max(1, -(-size // config.vf_batch))  # epochs over the padded batch (few shapes)
     vf_loss = float("nan")
