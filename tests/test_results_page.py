@@ -123,3 +123,36 @@ def test_sb3_wall_time_line_is_judged_per_million_steps(tmp_path):
     assert "ratio 0.58" in missed and ": missed.**" in missed and "scaled" not in missed
     absent = "\n".join(results.sb3_section(results.ROOT / "runs" / "compare" / "nothing-here.json"))
     assert "make compare" in absent and "ratio" not in absent
+
+
+def _fig1_results(spec, curves):
+    """Fabricated sweep results: curves[(task, label)] = [(samples, metric), ...] for every seed."""
+    out = []
+    for task in spec.tasks:
+        for v in spec.variants:
+            flat = [(100, 1.0), (2000, 0.9)] if task != "swimmer" else [(100, 0.0), (2000, 0.1)]
+            pts = curves.get((task, v.label), flat)
+            for s in spec.seeds:
+                out.append({"key": (task, v.label, s), "status": "done",
+                            "rows": [{"samples": str(x), "metric": str(y)} for x, y in pts]})
+    return out
+
+
+def test_figure1_claims_are_judged_from_the_sweep():
+    import figure1
+
+    from policysearch import bench
+
+    spec = bench.load_spec(figure1.SPEC)
+    good = {(t, "lqr-gmm-5"): [(20, 0.5), (60, 0.05), (2000, 0.01)] for t in ("peg2d", "peg3d", "octopus")}
+    good[("swimmer", "lqr-gmm-5")] = [(20, 0.1), (200, 0.9)]
+    good[("peg3d", "ilqg")] = [(0, 0.2), (0, 0.09)]
+    lines = "\n".join(figure1.claims(spec, _fig1_results(spec, good)))
+    assert "| peg2d: lqr-gmm-5 (the GMM prior) reaches the threshold with the fewest samples | lqr-gmm-5: 60;" in lines
+    assert lines.count("| holds |") == 6  # 4 tasks, no baseline inserts in 3D, lqr beats ilqg on peg3d
+    # a baseline that inserts once in 3D, and an iLQG plan better than lqr, turn two verdicts
+    bad = {**good, ("peg3d", "cem-20"): [(100, 0.5), (400, 0.08), (2000, 0.3)], ("peg3d", "ilqg"): [(0, 0.001)]}
+    lines = "\n".join(figure1.claims(spec, _fig1_results(spec, bad)))
+    assert "does not hold (cem-20)" in lines
+    assert "| peg3d: lqr beats iLQG with the known model (final distance, median over seeds) | lqr-gmm-5 0.010, " \
+           "ilqg 0.001 | does not hold |" in lines
