@@ -35,15 +35,15 @@ TARGETS = {"Hopper-v5": 3000.0, "Walker2d-v5": 3000.0, "Swimmer-v5": 340.0}  # i
 # discount 0.9999 as well (with 0.99 it stalls near 120), the task's own reward scale (with
 # rewards scaled, seed 0's sampled return at 100k was 110, not 238, and its entropy collapsed at
 # a return near 140), and the zoo's Swimmer KL bound 0.01 (its default; 0.04 is its HalfCheetah
-# value): test returns at 1M 343, 326, 299 against 289, 144, 156 with 0.04. docs/design.md has
-# the measurements.
+# value): test returns at 1M 343, 326, 299 against 289, 144, 156 with 0.04; and sb3-contrib's
+# (and rllab's) line-search factor 0.8: 355, 356, 301. docs/design.md has the measurements.
 # Every env: 2 trajectories in lockstep and exactly 2048 steps per update (the zoo's 2
 # environments x 1024 steps; the last rollouts are cut), and the mean action evaluated every 25
 # updates (about 20 times per 1M steps; it costs as much as sampling).
 COMMON = {"samples": 2, "iteration_steps": MIN_STEPS, "eval_every": 25}
 ZOO = {"max_kl": 0.04, "cg_iters": 25, "vf_epochs": 20}
 SETTINGS = {"Hopper-v5": ZOO, "Walker2d-v5": ZOO,
-            "Swimmer-v5": {**ZOO, "gamma": 0.9999, "normalize_reward": False, "max_kl": 0.01}}
+            "Swimmer-v5": {**ZOO, "gamma": 0.9999, "normalize_reward": False, "max_kl": 0.01, "backtrack_ratio": 0.8}}
 
 
 def flag(name: str, value) -> str:
