@@ -241,3 +241,12 @@ def test_network_refit_noise_is_the_weighted_residual_std():
     r = np.asarray(pol.mean(config, new, obs)) - np.asarray(target)
     np.testing.assert_allclose(new.std, np.sqrt((np.asarray(w) @ r**2) / np.asarray(w).sum()), rtol=1e-10)
     np.testing.assert_allclose(pol.mean(config, new, obs), pol.mean(config, params, obs), atol=1e-10)  # re-whitening keeps the function
+
+
+def test_pseudo_samples_beyond_the_memory_are_refused_before_sampling(tmp_path):
+    from policysearch.errors import InputError
+
+    cfg = REPSPseudoConfig(pseudo_samples=10**9)
+    with pytest.raises(InputError, match="needs about .* GB of memory"):
+        train(TrainConfig(task="pointmass-v0", algo="reps-pseudo", iterations=1, out=tmp_path / "r", algo_config=cfg))
+    assert not (tmp_path / "r" / "metrics.csv").exists()

@@ -159,6 +159,22 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     return state, metrics
 
 
+def memory_bytes(config: Config, task) -> int:
+    """An iteration's peak memory from the sizes: MuJoCo's data and the rollouts of every
+    condition, then one condition's refit over its real and pseudo-samples (states, actions,
+    costs and weights, a few copies each, and the per-step regression's dX x dX systems)."""
+    conds = task.train_conditions
+    M, N, T, dX, dU = len(conds), config.samples, task.T, task.dX, task.dU
+    P = config.pseudo_samples if isinstance(config, REPSPseudoConfig) else 0
+    try:
+        mjdata = 2 * task.model(conds[0]).nbuffer
+    except Exception:  # a task whose model cannot be queried here: sampling reports its own errors
+        mjdata = 0
+    per_step = 8 * (dX + dU + 2)
+    return int(local_lqr.BASE_BYTES + M * N * mjdata + 3 * M * N * T * per_step + 6 * (N + P) * T * per_step
+               + 4 * T * 8 * (dX * dX + dX * dU + dU * dU))
+
+
 PER_CONDITION = ("cost", "metric", "kl", "ess", "eta")
 
 
