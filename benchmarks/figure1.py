@@ -90,7 +90,30 @@ def claims(spec, results) -> list[str]:
                      + f" (best distance within {spec.budget:,} samples, median)", "reported"))
     lines = ["### Paper 3's claims on Figure 1, judged on this sweep", "",
              "| claim | ours | verdict |", "|---|---|---|"]
-    return lines + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
+    return lines + contradictions(spec, results)
+
+
+def contradictions(spec, results) -> list[str]:
+    """Sentences for where the sweep disagrees with the paper's text (none: an empty list)."""
+    out = []
+    if "swimmer" in spec.tasks:
+        th = spec.thresholds["swimmer"]
+        moving = [v.label for v in spec.variants if v.algo in BASELINES
+                  and np.isfinite(_median_hit(spec, results, "swimmer", v.label))]
+        if moving:
+            out.append(f"- Paper 3 (sec. 5.1) says the model-free methods could not initiate forward motion on the "
+                       f"swimmer; here {', '.join(moving)} swim past {th.value:g} m within {spec.budget:,} samples "
+                       "(more slowly than lqr, and not as far).")
+    for task in spec.tasks:
+        no_prior = [v.label for v in spec.variants if v.algo == "lqr" and v.label != OURS]
+        for label in no_prior:
+            if not np.isfinite(_median_hit(spec, results, task, label)) and np.isfinite(
+                    _median_hit(spec, results, task, OURS)):
+                out.append(f"- On {task}, `{label}` (lqr without the GMM prior) never reaches the threshold, where "
+                           "paper 3 reports its method without the GMM (20 samples) learning effective controllers too, "
+                           "only with more samples (sec. 5.1).")
+    return (["Where this sweep contradicts the paper:", ""] + out + [""]) if out else []
 
 
 def part(runs: Path, img_dir: Path, console: Console) -> list[str]:
