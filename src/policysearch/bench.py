@@ -374,6 +374,19 @@ def _fmt(v: float) -> str:
     return "-" if not np.isfinite(v) else f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3g}"
 
 
+def _metric_label(task: str, spec: Spec) -> str:
+    """The figure's y label: the task's own metric name for the columns that hold it."""
+    if spec.metric not in ("metric", "policy/train_metric", "policy/test_metric"):
+        return spec.metric
+    from policysearch import tasks
+
+    try:
+        name = tasks.make(task, spec.task_options.get(task, ())).metric_name
+    except Exception:  # noqa: BLE001 (a label is not worth failing a page for)
+        return spec.metric
+    return name if spec.metric == "metric" else f"{name}, network ({spec.metric.split('_')[0].split('/')[1]})"
+
+
 def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[str]:
     """The markdown of the sweep: per task a figure (median and interquartile band over seeds
     per variant, metric against x) and a table (samples to the threshold, final metric)."""
@@ -426,7 +439,7 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
         if th:
             ax.axhline(th.value, color="grey", linestyle=":", linewidth=1)
         ax.set_xlabel(spec.x)
-        ax.set_ylabel(spec.metric)
+        ax.set_ylabel(_metric_label(task, spec))
         ax.set_title(task)
         ax.legend(fontsize=8)
         fig.tight_layout()
