@@ -102,9 +102,12 @@ def contradictions(spec, results) -> list[str]:
         moving = [v.label for v in spec.variants if v.algo in BASELINES
                   and np.isfinite(_median_hit(spec, results, "swimmer", v.label))]
         if moving:
+            hits = {label: _median_hit(spec, results, "swimmer", label) for label in moving}
+            fastest = min(hits, key=hits.get)
             out.append(f"- Paper 3 (sec. 5.1) says the model-free methods could not initiate forward motion on the "
                        f"swimmer; here {', '.join(moving)} swim past {th.value:g} m within {spec.budget:,} samples "
-                       "(more slowly than lqr, and not as far).")
+                       f"(the fastest, {fastest}, after {hits[fastest]:,.0f}; {OURS} after "
+                       f"{_median_hit(spec, results, 'swimmer', OURS):,.0f}).")
     for task in spec.tasks:
         no_prior = [v.label for v in spec.variants if v.algo == "lqr" and v.label != OURS]
         for label in no_prior:
