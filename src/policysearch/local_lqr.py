@@ -46,7 +46,8 @@ from policysearch.config import TrajConfig
 from policysearch.dynamics import LinearDynamics, fit_dynamics
 from policysearch.lingauss import LinearGaussian
 
-__all__ = ["TrajConfig", "TrajState", "Info", "init", "update", "initial_controller", "EVENTS", "OK"]
+__all__ = ["TrajConfig", "TrajState", "Info", "init", "update", "initial_controller", "initial_controllers", "EVENTS",
+           "OK"]
 
 OK, DIVERGED, NONFINITE, KL_UNMET, NO_PD = range(5)
 EVENTS = {DIVERGED: "diverged", NONFINITE: "nonfinite_update", KL_UNMET: "kl_unmet", NO_PD: "no_pd"}
@@ -112,6 +113,13 @@ def initial_controller(config: TrajConfig, task, condition) -> LinearGaussian:
     )
 
 
+def initial_controllers(config, task, conditions) -> LinearGaussian:
+    """`initial_controller` of every condition, stacked [M, T, ...] as NumPy arrays (config:
+    any config with the `InitialControllerConfig` fields)."""
+    ctrls = [jax.tree.map(np.asarray, initial_controller(config, task, c)) for c in conditions]
+    return LinearGaussian(*(np.stack(parts) for parts in zip(*ctrls)))
+
+
 def init(config: TrajConfig, task, split: str = "train") -> TrajState:
     """Initial controllers for every condition of `split` and an empty history.
 
@@ -120,8 +128,7 @@ def init(config: TrajConfig, task, split: str = "train") -> TrajState:
     """
     conds = task.conditions(split)
     M, T, dX, dU = len(conds), task.T, task.dX, task.dU
-    ctrls = [jax.tree.map(np.asarray, initial_controller(config, task, c)) for c in conds]
-    ctrl = LinearGaussian(*(np.stack(parts) for parts in zip(*ctrls)))
+    ctrl = initial_controllers(config, task, conds)
     dZ, Dp, Kmax = dX + dU, 2 * dX + dU, config.max_clusters
     zeros = lambda *s: np.zeros((M,) + s)  # noqa: E731
     state = TrajState(

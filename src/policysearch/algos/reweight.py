@@ -28,7 +28,8 @@ import numpy as np
 from policysearch import costs, local_lqr, lqr, reweight
 from policysearch.algos import AlgorithmError, Curve, condition_columns, controller_curves
 from policysearch.arrays import nanmean
-from policysearch.config import CEMConfig, REPSConfig, REPSPseudoConfig, ReweightConfig, RWRConfig
+from policysearch.config import (CEMConfig, CEMNetConfig, REPSConfig, REPSPseudoConfig, ReweightConfig, RWRConfig,
+                                 RWRNetConfig)
 from policysearch.dynamics import fit_dynamics
 from policysearch.lingauss import LinearGaussian
 from policysearch.sampler import LinearGaussianPolicy, Trajectories
@@ -53,8 +54,7 @@ class State(NamedTuple):
 
 def init(config: Config, task, key: jax.Array) -> State:
     """`lqr`'s initial controller for every training condition."""
-    ctrls = [jax.tree.map(np.asarray, local_lqr.initial_controller(config, task, c)) for c in task.train_conditions]
-    ctrl = LinearGaussian(*(np.stack(parts) for parts in zip(*ctrls)))
+    ctrl = local_lqr.initial_controllers(config, task, task.train_conditions)
     return jax.device_put(State(np.asarray(0), np.asarray(key, np.uint32), np.asarray(0), np.asarray(0), ctrl))
 
 
@@ -64,15 +64,16 @@ def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
 
 def weights(config: Config, S: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The method's weights W [N, T] of costs S [N, T] (valid [N]) and its temperature eta
-    [T] (NaN for the methods without one). With weighting "episode" every column of S is the
-    same, so one column is weighted and broadcast."""
+    [T] (NaN for the methods without one), for the controller and the network variants alike.
+    With weighting "episode" every column of S is the same, so one column is weighted and
+    broadcast."""
     T = S.shape[1]
     if config.weighting == "episode":
         S = S[:, :1]
     eta = np.full(S.shape[1], np.nan)
-    if isinstance(config, CEMConfig):
+    if isinstance(config, (CEMConfig, CEMNetConfig)):
         W = reweight.cem_weights(S, valid, config.elite_frac)
-    elif isinstance(config, RWRConfig):
+    elif isinstance(config, (RWRConfig, RWRNetConfig)):
         W = reweight.rwr_weights(S, valid, config.beta)
     elif isinstance(config, REPSConfig):
         eta = reweight.reps_eta(S, valid, config.epsilon)

@@ -23,8 +23,9 @@ import numpy as np
 from policysearch import costs, guided, local_lqr, reweight
 from policysearch import policy as pol
 from policysearch.algos import AlgorithmError, Curve
+from policysearch.algos.reweight import weights
 from policysearch.arrays import nanmean
-from policysearch.config import CEMNetConfig, ReweightNetConfig
+from policysearch.config import ReweightNetConfig
 from policysearch.lingauss import LinearGaussian
 from policysearch.sampler import LinearGaussianPolicy, Sampler, Trajectories
 
@@ -49,8 +50,7 @@ class State(NamedTuple):
 
 def init(config: Config, task, key: jax.Array) -> State:
     k_pol, key = jax.random.split(jnp.asarray(key, jnp.uint32))
-    ctrls = [jax.tree.map(np.asarray, local_lqr.initial_controller(config, task, c)) for c in task.train_conditions]
-    ctrl = LinearGaussian(*(np.stack(parts) for parts in zip(*ctrls)))
+    ctrl = local_lqr.initial_controllers(config, task, task.train_conditions)
     params = pol.init(config.policy, task.dO, task.dU, k_pol)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), jax.device_put(ctrl), params,
                  pol.optimizer(config.policy).init(params.net))
@@ -64,15 +64,6 @@ def policy(config: Config, state: State, task):
 
 def eval_policy(config: Config, state: State, task, noise: bool = False) -> guided.NetworkPolicy:
     return guided.NetworkPolicy(config.policy, state.policy, task, noise_scale=1.0 if noise else 0.0)
-
-
-def _weights(config: Config, S: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """The weights [N, T] (or [N, 1] with weighting "episode") of one condition's costs S [N, T]."""
-    if config.weighting == "episode":
-        S = S[:, :1]
-    if isinstance(config, CEMNetConfig):
-        return reweight.cem_weights(S, valid, config.elite_frac)
-    return reweight.rwr_weights(S, valid, config.beta)
 
 
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
@@ -100,8 +91,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
             events.append(f"cond{m}:all_diverged" if not valid.any() else f"cond{m}:one_sample")
             continue
         S = reweight.cost_terms(np.where(valid[:, None], C, 0.0), config.weighting)
-        w = _weights(config, S, valid)
-        W[m] = np.broadcast_to(w, (N, T))
+        W[m] = weights(config, S, valid)[0]
         out[f"cond{m}/ess"] = float(np.mean(reweight.effective_samples(W[m])))
     params, opt_state, before, after = state.policy, state.opt_state, float("nan"), float("nan")
     if W.sum() > 0:
