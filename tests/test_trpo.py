@@ -224,3 +224,22 @@ def test_the_update_does_not_depend_on_the_scale_of_the_rewards():
     assert float(b.ret_var) == pytest.approx(1e4 * float(a.ret_var))
     R = trpo.discounted_sums(np.array([[1.0, 2.0, 3.0]]), 0.5)
     np.testing.assert_allclose(R, [[1.0, 2.5, 4.25]])
+
+
+def test_orthogonal_initialization_is_orthogonal_with_the_gains_and_zero_biases():
+    from policysearch import tasks
+    from policysearch.algos import trpo as algo
+    from policysearch.config import TRPOConfig
+
+    task = tasks.make("gym:InvertedPendulum-v5")
+    cfg = TRPOConfig(init_weights="orthogonal", init_out_scale=0.01)
+    state = algo.init(cfg, task, jax.random.PRNGKey(0))
+    for net, out_gain in ((state.policy.net, 0.01), (state.value.net, 1.0)):
+        for i, layer in enumerate(net.layers):
+            W = np.asarray(layer.weight)
+            gain = out_gain if i == len(net.layers) - 1 else np.sqrt(2.0)
+            G = W @ W.T if W.shape[0] <= W.shape[1] else W.T @ W  # the smaller Gram matrix is gain^2 I
+            np.testing.assert_allclose(G, gain**2 * np.eye(len(G)), atol=1e-12)
+            assert not np.any(np.asarray(layer.bias))
+    default = algo.init(TRPOConfig(), task, jax.random.PRNGKey(0))
+    assert not np.allclose(np.asarray(default.policy.net.layers[0].weight), np.asarray(state.policy.net.layers[0].weight))

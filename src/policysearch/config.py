@@ -458,6 +458,10 @@ class TRPOConfig:
     # the policy's last layer is initialized this many times smaller (its bias at 0), so that the
     # first policy's mean action is near 0 everywhere (1: the network library's own initialization)
     init_out_scale: float = 0.01
+    # "default": the network library's initialization (the last layer scaled by init_out_scale);
+    # "orthogonal": Stable-Baselines3's, orthogonal weights with gain sqrt 2 on the hidden layers,
+    # init_out_scale on the policy's last and 1 on the value function's, biases 0
+    init_weights: Literal["default", "orthogonal"] = "default"
     max_kl: float = 0.01  # delta: the bound on the mean KL(pi_old || pi_new) per step
     cg_iters: int = 10  # conjugate-gradient iterations
     cg_damping: float = 0.1  # added to the Fisher matrix's diagonal
@@ -504,6 +508,7 @@ class TRPOConfig:
         ])
         _choice("trpo.", self, "activation", ACTIVATION_NAMES)
         _choice("trpo.", self, "rollouts", ("single", "vine"))
+        _choice("trpo.", self, "init_weights", ("default", "orthogonal"))
 
     def network(self) -> PolicyConfig:
         """The MLP's structure as a PolicyConfig (its fit settings are unused by trpo)."""

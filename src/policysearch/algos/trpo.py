@@ -102,15 +102,32 @@ def check(config: Config, task) -> None:
                          f"(T={task.T}: a branch starts at step >= 1, so vine_horizon must be <= {task.T - 1})")
 
 
+def _orthogonal(net, key: jax.Array, out_gain: float):
+    """The MLP with orthogonal weights (gain sqrt 2 on the hidden layers, out_gain on the last)
+    and zero biases: Stable-Baselines3's initialization of its actor and critic."""
+    layers = list(net.layers)
+    keys = jax.random.split(key, len(layers))
+    for i, (layer, k) in enumerate(zip(layers, keys)):
+        gain = out_gain if i == len(layers) - 1 else float(np.sqrt(2.0))
+        w = jax.nn.initializers.orthogonal(gain)(k, layer.weight.shape, layer.weight.dtype)
+        net = eqx.tree_at(lambda n, i=i: (n.layers[i].weight, n.layers[i].bias), net, (w, jnp.zeros_like(layer.bias)))
+    return net
+
+
 def init(config: Config, task, key: jax.Array) -> State:
     check(config, task)
     k_pol, k_val, key = jax.random.split(jnp.asarray(key, jnp.uint32), 3)
     net = config.network()
     params = pol.init(net, task.dO, task.dU, k_pol, float(np.exp(config.init_log_std)))
-    last = params.net.layers[-1]
-    params = params._replace(net=eqx.tree_at(lambda n: (n.layers[-1].weight, n.layers[-1].bias), params.net,
-                                             (last.weight * config.init_out_scale, jnp.zeros_like(last.bias))))
     value = pol.init(net, task.dO, 1, k_val, 1.0)
+    if config.init_weights == "orthogonal":
+        k_po, k_vo = jax.random.split(k_pol)
+        params = params._replace(net=_orthogonal(params.net, k_po, config.init_out_scale))
+        value = value._replace(net=_orthogonal(value.net, k_vo, 1.0))
+    else:
+        last = params.net.layers[-1]
+        params = params._replace(net=eqx.tree_at(lambda n: (n.layers[-1].weight, n.layers[-1].bias), params.net,
+                                                 (last.weight * config.init_out_scale, jnp.zeros_like(last.bias))))
     vf_opt = optax.adam(config.vf_lr).init(value.net)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), params, value, vf_opt,
                  jnp.asarray(0.0), jnp.zeros(task.dO), jnp.ones(task.dO), jnp.asarray(0.0), jnp.asarray(0.0),
