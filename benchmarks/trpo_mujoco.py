@@ -62,7 +62,7 @@ def run(runs: Path, env: str, seed: int, steps: int, console: Console) -> list[d
     sized by the latest iteration's steps (which grow as episodes lengthen), at most CHUNK at
     a time, until it has them. A run that already has them is read, not trained."""
     config = TRPOConfig(**{**COMMON, **SETTINGS.get(env, {})})
-    rows = train_to_steps(f"gym:{env}", config, seed, runs / f"{env}-s{seed}", steps, MIN_STEPS, CHUNK)
+    rows = train_to_steps(f"gym:{env}", config, seed, runs / f"{env}-s{seed}", steps, CHUNK)
     console.print(f"{env} seed {seed}: {rows[-1]['env_steps']} steps in {float(rows[-1]['wall_s']):.0f} s")
     return rows
 

@@ -27,13 +27,11 @@ TASKS = ("swimmer", "hopper", "walker")
 MIN_STEPS = 2000  # single path: steps per iteration, at least (whole episodes)
 
 
-def variant(name: str, task_T: int) -> tuple[TRPOConfig, int]:
-    """(config, environment steps per iteration, roughly) of a variant."""
+def variant(name: str, task_T: int) -> TRPOConfig:
+    """The config of a variant."""
     if name == "single":  # whole episodes (the task suite's metrics need the full horizon), one round
-        cfg = TRPOConfig(samples=-(-MIN_STEPS // task_T))
-        return cfg, cfg.samples * task_T  # the task suite never terminates a rollout early
-    cfg = TRPOConfig(rollouts="vine")
-    return cfg, cfg.samples * task_T + cfg.vine_states * cfg.vine_actions * cfg.vine_horizon
+        return TRPOConfig(samples=-(-MIN_STEPS // task_T))
+    return TRPOConfig(rollouts="vine")
 
 
 def run(runs: Path, task: str, name: str, seed: int, steps: int, console: Console) -> list[dict]:
@@ -41,8 +39,8 @@ def run(runs: Path, task: str, name: str, seed: int, steps: int, console: Consol
     (the run resumes), sized by the latest iteration's steps, until it has them."""
     from policysearch import tasks
 
-    cfg, per_iteration = variant(name, tasks.make(task).T)
-    rows = train_to_steps(task, cfg, seed, runs / f"{task}-{name}-s{seed}", steps, per_iteration)
+    cfg = variant(name, tasks.make(task).T)
+    rows = train_to_steps(task, cfg, seed, runs / f"{task}-{name}-s{seed}", steps)
     console.print(f"{task} {name} seed {seed}: {len(rows)} iterations, {rows[-1]['env_steps']} steps")
     return rows
 

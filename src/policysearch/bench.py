@@ -264,6 +264,31 @@ def jobs(spec: Spec, root: Path) -> list[Job]:
 # ----------------------------------------------------------------------------- running jobs
 
 
+def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | None = None) -> list[dict]:
+    """The run of `config` (its `out`) grown to at least `budget` of column x; returns its
+    metrics rows. Iterations are added (the run resumes) by the latest iteration's share of x
+    (one iteration first, to measure it), at most `chunk` at a time when given (an iteration's
+    share may grow, as episodes lengthen). A run that already has the budget is read, not
+    trained. Raises RuntimeError when a call adds no iteration."""
+    from rich.console import Console
+
+    from policysearch.run import read_metrics, train
+
+    metrics = Path(config.out) / "metrics.csv"
+    rows = read_metrics(metrics) if metrics.exists() else []
+    while not rows or float(rows[-1][x]) < budget:
+        done = float(rows[-1][x]) if rows else 0.0
+        per = float(rows[-1][x]) - float(rows[-2][x]) if len(rows) > 1 else done
+        more = 1 if per <= 0 else max(1, math.ceil((budget - done) / per))
+        more = more if chunk is None else min(chunk, more)
+        train(dataclasses.replace(config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
+        new = read_metrics(metrics)
+        if len(new) <= len(rows):  # nothing was added: the run cannot grow
+            raise RuntimeError(f"the run in {config.out} did not grow past iteration {len(rows)}")
+        rows = new
+    return rows
+
+
 def run_job(job: Job) -> dict:
     """The job's run grown to its budget: iterations are added (the run resumes) by the
     latest iteration's share of `x` until the run has the budget; a finished run is read.
@@ -277,21 +302,13 @@ def run_job(job: Job) -> dict:
     t0 = time.perf_counter()
     metrics = job.out / "metrics.csv"
     try:
-        rows = read_metrics(metrics) if metrics.exists() else []
         if job.iterations is not None:  # a planner: its iterations, not a budget of samples
+            rows = read_metrics(metrics) if metrics.exists() else []
             if len(rows) < job.iterations:
                 train(dataclasses.replace(job.config, iterations=job.iterations), console=Console(file=io.StringIO()))
                 rows = read_metrics(metrics)
-            return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0}
-        while not rows or float(rows[-1][job.x]) < job.budget:
-            done = float(rows[-1][job.x]) if rows else 0.0
-            per = float(rows[-1][job.x]) - float(rows[-2][job.x]) if len(rows) > 1 else done
-            more = 1 if per <= 0 else max(1, math.ceil((job.budget - done) / per))
-            train(dataclasses.replace(job.config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
-            new = read_metrics(metrics)
-            if len(new) <= len(rows):  # nothing was added: the run cannot grow
-                raise RuntimeError(f"the run in {job.out} did not grow past iteration {len(rows)}")
-            rows = new
+        else:
+            rows = grow(job.config, job.budget, job.x)
         return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0}
     except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
         last = traceback.format_exception_only(type(e), e)[-1].strip()
