@@ -480,13 +480,14 @@ def sweep(cfg, console=None) -> list[dict]:
     from policysearch.rundir import write_text
 
     console = console or Console()
-    if cfg.address is not None and not cfg.serial and _ray() is None:
+    ray = None if cfg.serial else _ray()
+    if cfg.address is not None and not cfg.serial and ray is None:
         raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
     spec = load_spec(cfg.spec)
     job_list = jobs(spec, cfg.out)
     root = Path(cfg.out) / spec.name
     root.mkdir(parents=True, exist_ok=True)
-    mode = "in this process" if cfg.serial or _ray() is None else f"as Ray tasks ({cfg.address or 'this machine'})"
+    mode = "in this process" if ray is None else f"as Ray tasks ({cfg.address or 'this machine'})"
     console.print(f"sweep {spec.name}: {len(job_list)} jobs {mode}, into {root}")
     log = root / "sweep.log"
     count = {"n": 0}
