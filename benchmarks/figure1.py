@@ -67,8 +67,7 @@ def claims(spec, results) -> list[str]:
         holds = np.isfinite(ours) and not beaten
         rows.append((f"{task}: {OURS} (the GMM prior) reaches the threshold with the fewest samples",
                      f"{OURS}: {fmt(ours)}; the fastest other: "
-                     + (min(((fmt(h), label) for label, h in others.items()), key=lambda p: others[p[1]])[1]
-                        + f" {fmt(min(others.values()))}" if others else "-"),
+                     + (f"{min(others, key=others.get)} {fmt(min(others.values()))}" if others else "-"),
                      "holds" if holds else "does not hold" + (f" ({', '.join(beaten)} as fast or faster)" if beaten else "")))
     if "peg3d" in spec.tasks:
         th = spec.thresholds["peg3d"]

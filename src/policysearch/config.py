@@ -169,17 +169,29 @@ class LQRFLMConfig(TrajConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class ReweightConfig(InitialControllerConfig):
+class WeightingConfig(InitialControllerConfig):
+    """What every sample-reweighting baseline shares, on controllers or on a network: the
+    samples per iteration and what a sample is weighted by (`policysearch.reweight`)."""
+
+    samples: int = 20  # rollouts per condition per iteration (paper 3: 20 and 100)
+    # What a sample is weighted by at step t: its whole cost ("episode", the episodic methods
+    # the paper compares with) or its cost from t on ("cost_to_go", as PoWER and PI2 do)
+    weighting: Literal["episode", "cost_to_go"] = "episode"  # a sample's whole cost, or its cost from t on
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [("samples", self.samples >= 2, ">= 2")])
+        _choice(self.section, self, "weighting", ("episode", "cost_to_go"))
+
+
+@dataclasses.dataclass(frozen=True)
+class ReweightConfig(WeightingConfig):
     """The settings the sample-reweighting baselines share (`policysearch.reweight`;
     docs/maths.md sec. 5): each iteration weights the samples of every condition's
     linear-Gaussian controller by their cost and refits the controller, per time step, by
     weighted ridge regression of u_t on x_t. Levine & Abbeel 2014 (sec. 5.1) ran them with
     20 and 100 samples per iteration; they start from the same controller as `lqr`."""
 
-    samples: int = 20  # rollouts per condition per iteration (paper 3: 20 and 100)
-    # What a sample is weighted by at step t: its whole cost ("episode", the episodic methods
-    # the paper compares with) or its cost from t on ("cost_to_go", as PoWER and PI2 do)
-    weighting: Literal["episode", "cost_to_go"] = "episode"
     # The old controller's gains and covariance as a prior worth this many samples against the
     # weights' effective sample size (20 samples cannot determine a gain matrix of dX columns
     # alone; docs/maths.md sec. 5)
@@ -189,11 +201,9 @@ class ReweightConfig(InitialControllerConfig):
     def __post_init__(self):
         super().__post_init__()
         _check(self.section, self, [
-            ("samples", self.samples >= 2, ">= 2"),
             ("prior_samples", self.prior_samples > 0, "> 0"),
             ("min_var", self.min_var >= 0, ">= 0"),
         ])
-        _choice(self.section, self, "weighting", ("episode", "cost_to_go"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -387,7 +397,7 @@ class GPSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class ReweightNetConfig(InitialControllerConfig):
+class ReweightNetConfig(WeightingConfig):
     """The reweighting baselines on a neural-network policy (`algos/reweight_net.py`;
     docs/maths.md sec. 5.1), paper 3's Figure 2: each iteration rolls out the network with its
     noise, weights the samples by their cost as `cem`/`rwr` do, and refits it by weighted
@@ -396,8 +406,6 @@ class ReweightNetConfig(InitialControllerConfig):
     initial controllers, as `mdgps` does (for the walker, paper 3 initialized CEM and RWR from
     samples of the demonstration's controller)."""
 
-    samples: int = 20  # rollouts per condition per iteration (paper 3: 20 and 100)
-    weighting: Literal["episode", "cost_to_go"] = "episode"  # as for cem and rwr
     policy: PolicyConfig = PolicyConfig()
     min_std: float = 1e-3  # floor of the refitted noise's standard deviation
     eval_rollouts: int = 1  # rollouts of the network's mean per condition in `evaluate` (0: none)
@@ -405,11 +413,9 @@ class ReweightNetConfig(InitialControllerConfig):
     def __post_init__(self):
         super().__post_init__()
         _check(self.section, self, [
-            ("samples", self.samples >= 2, ">= 2"),
             ("min_std", self.min_std > 0, "> 0"),
             ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
         ])
-        _choice(self.section, self, "weighting", ("episode", "cost_to_go"))
 
 
 @dataclasses.dataclass(frozen=True)

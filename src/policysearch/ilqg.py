@@ -69,7 +69,6 @@ class Model:
         self.data = mujoco.MjData(self.model)
         task.reset(self.model, self.data, condition)
         self.start = self._get()
-        self.goal = None
         goal = task.condition_goal(condition)
         self.goal = jnp.asarray(goal) if goal.size else None
         m = self.model

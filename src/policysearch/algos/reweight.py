@@ -83,22 +83,36 @@ def weights(config: Config, S: np.ndarray, valid: np.ndarray) -> tuple[np.ndarra
     return np.broadcast_to(W, (W.shape[0], T)), np.broadcast_to(eta, (T,))
 
 
+def sample_costs(task, X: np.ndarray, U: np.ndarray, diverged: np.ndarray, goal):
+    """One condition's samples X [N, T, dX], U [N, T, dU] with the diverged ones (diverged
+    [N]) set to 0 (their states may be inf), their per-step costs C [N, T], and the samples
+    to weight, valid [N]: not diverged and every cost finite. Returns (X, U, C, valid)."""
+    valid = ~np.asarray(diverged, bool)
+    X, U = np.where(valid[:, None, None], X, 0.0), np.where(valid[:, None, None], U, 0.0)
+    C = np.asarray(costs.evaluate(task.cost, jnp.asarray(X), jnp.asarray(U), goal))
+    return X, U, C, valid & np.all(np.isfinite(C), axis=1)
+
+
+def record_condition(out: dict, task, m: int, condition, X: np.ndarray, U: np.ndarray, any_valid: bool) -> None:
+    """Condition m's task metric (NaN when none of its samples is usable) and metric extras,
+    from its samples X, U, into the metrics dict `out` (extras as lists over conditions)."""
+    out[f"cond{m}/metric"] = nanmean(task.metric(X, U, condition)) if any_valid else float("nan")
+    for name, values in task.metric_extras(X, U, condition).items():
+        out.setdefault(f"extra/{name}", []).append(float(np.nanmean(values)))
+
+
 def _one_condition(config: Config, task, goal, old: LinearGaussian, X, U, diverged, key):
     """One condition's refit. Returns (new controller or None, per-step W, eta, event, sample cost [N])."""
     N = X.shape[0]
-    valid = ~np.asarray(diverged, bool)
-    C = np.asarray(costs.evaluate(task.cost, jnp.asarray(X), jnp.asarray(U), goal))  # [N, T]
-    sample_cost = np.where(valid, C.sum(axis=1), np.nan)
-    valid &= np.all(np.isfinite(C), axis=1)
+    X, U, C, valid = sample_costs(task, X, U, diverged, goal)
+    sample_cost = np.where(~np.asarray(diverged, bool), C.sum(axis=1), np.nan)
     if valid.sum() < 2:
         return None, None, np.nan, "all_diverged" if valid.sum() == 0 else "one_sample", sample_cost
     Xf, Uf = X, U
     if isinstance(config, REPSPseudoConfig):
         # the least-squares dynamics of the real samples (zero prior), rolled out with the controller
-        w_real = valid.astype(np.float64)
-        dyn = fit_dynamics(jnp.asarray(np.where(valid[:, None, None], X, 0.0)),
-                           jnp.asarray(np.where(valid[:, None, None], U, 0.0)),
-                           reg=config.dynamics_reg, weights=jnp.asarray(w_real))
+        dyn = fit_dynamics(jnp.asarray(X), jnp.asarray(U), reg=config.dynamics_reg,
+                           weights=jnp.asarray(valid.astype(np.float64)))
         Xp, Up = reweight.pseudo_rollouts(old, dyn, key, config.pseudo_samples)
         Cp = np.asarray(costs.evaluate(task.cost, Xp, Up, goal))
         ok = np.all(np.isfinite(Cp), axis=1) & np.all(np.isfinite(np.asarray(Xp)), axis=(1, 2))
@@ -135,21 +149,20 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
         new, W, eta, event, sample_cost = _one_condition(config, task, goal, old, X, U, traj.diverged[m], subs[m])
         valid = ~np.asarray(traj.diverged[m], bool)
         kl = float("nan")
-        if new is not None:
+        if new is not None:  # KL(new || old) at the samples' state marginals, summed over t
             Xv = X[valid]
-            mu, sig = Xv.mean(axis=0), np.einsum("nti,ntj->tij", Xv - Xv.mean(axis=0), Xv - Xv.mean(axis=0)) / len(Xv)
+            mu = Xv.mean(axis=0)
+            sig = np.einsum("nti,ntj->tij", Xv - mu, Xv - mu) / len(Xv)
             kl = float(jnp.sum(lqr.kl_per_step(new, old, jnp.asarray(mu), jnp.asarray(sig))))
         else:
             events.append(f"cond{m}:{event}")
             new = old
         ctrls.append(new)
         out[f"cond{m}/cost"] = nanmean(sample_cost)
-        out[f"cond{m}/metric"] = nanmean(task.metric(X, U, c)) if valid.any() else float("nan")
+        record_condition(out, task, m, c, X, U, valid.any())
         out[f"cond{m}/kl"] = kl
         out[f"cond{m}/ess"] = float(np.mean(reweight.effective_samples(W))) if W is not None else float("nan")
         out[f"cond{m}/eta"] = float(np.nanmean(eta)) if np.any(np.isfinite(eta)) else float("nan")
-        for name, values in task.metric_extras(X, U, c).items():
-            out.setdefault(f"extra/{name}", []).append(float(np.nanmean(values)))
     ctrl = LinearGaussian(*(jnp.stack(parts) for parts in zip(*ctrls)))
     metrics = {k: (nanmean(v) if isinstance(v, list) else v) for k, v in out.items()}
     for k in ("cost", "metric", "kl", "ess", "eta"):

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from policysearch import costs, guided, local_lqr, reweight
+from policysearch import guided, local_lqr, reweight
 from policysearch import policy as pol
 from policysearch.algos import AlgorithmError, Curve
-from policysearch.algos.reweight import weights
+from policysearch.algos.reweight import record_condition, sample_costs, weights
 from policysearch.arrays import nanmean
 from policysearch.config import ReweightNetConfig
 from policysearch.lingauss import LinearGaussian
@@ -78,15 +78,10 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     W = np.zeros((M, N, T))
     out, events = {}, []
     for m, c in enumerate(conds):
-        valid = ~np.asarray(traj.diverged[m], bool)
         goal = jnp.asarray(goals[m]) if goals.size else None
-        X, U = np.where(valid[:, None, None], traj.X[m], 0.0), np.where(valid[:, None, None], traj.U[m], 0.0)
-        C = np.asarray(costs.evaluate(task.cost, jnp.asarray(X), jnp.asarray(U), goal))
-        valid &= np.all(np.isfinite(C), axis=1)
+        _, _, C, valid = sample_costs(task, traj.X[m], traj.U[m], traj.diverged[m], goal)
         out[f"cond{m}/cost"] = nanmean(np.where(valid, C.sum(axis=1), np.nan))
-        out[f"cond{m}/metric"] = nanmean(task.metric(traj.X[m], traj.U[m], c)) if valid.any() else float("nan")
-        for name, values in task.metric_extras(traj.X[m], traj.U[m], c).items():
-            out.setdefault(f"extra/{name}", []).append(float(np.nanmean(values)))
+        record_condition(out, task, m, c, traj.X[m], traj.U[m], valid.any())
         if valid.sum() < 2:
             events.append(f"cond{m}:all_diverged" if not valid.any() else f"cond{m}:one_sample")
             continue
