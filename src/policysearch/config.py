@@ -269,26 +269,26 @@ class REPSPseudoConfig(REPSConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class ILQGConfig(InitialControllerConfig):
-    """`ilqg`: iLQG with the known model (MuJoCo's finite-difference derivatives), a planner
-    and the reference line of Levine & Abbeel 2014, sec. 5.1: one iteration is a backward
-    pass and a line search; it starts from one sample of `lqr`'s initial controller. Where the
-    papers are silent the settings are Tassa, Erez & Todorov 2012's."""
+class ILQRConfig:
+    """The iLQR/iLQG planner on MuJoCo's own derivatives (`policysearch.ilqr`; docs/maths.md
+    sec. 5.2). Where the papers are silent the settings are Tassa, Erez & Todorov 2012's."""
 
-    section: ClassVar[str] = "ilqg."
+    section: ClassVar[str] = "ilqr."
 
-    mu_init: float = 1.0  # Levenberg-Marquardt regularization of V_ss at the start
+    mu_init: float = 1.0  # Levenberg-Marquardt regularization mu of Q_uu (+ mu I) at the start
     mu_min: float = 1e-6  # below it mu is set to 0
-    mu_max: float = 1e10  # beyond it the planner has converged (no step improves the cost)
+    mu_max: float = 1e10  # beyond it no step decreases the cost: the planner stops, keeping its best plan
     mu_factor: float = 1.6  # the schedule's base factor (Tassa et al.: 1.6)
     backtracks: int = 10  # line-search steps alpha = 1, 1/2, ... tried
     min_ratio: float = 0.0  # accept a step whose cost falls by this times the predicted fall (and > 0)
     tol: float = 1e-7  # converged when the predicted fall of the full step is below tol * |cost|
     fd_eps: float = 1e-6  # finite-difference step of the derivatives
-    ctrl_var: float = 1e-6  # action variance of the controller `eval` and `render` run
+    centred: bool = True  # central differences in mjd_transitionFD (False: forward, half the cost)
+    limits: Literal["none", "squash"] = "none"  # control limits: none, or u = mid + half tanh(v) within ctrlrange
+    threads: int = 0  # threads computing the derivatives, split over time steps (0: every core)
 
     def __post_init__(self):
-        super().__post_init__()
+        _check_types(self.section, self)
         _check(self.section, self, [
             ("mu_init", self.mu_init >= 0, ">= 0"),
             ("mu_min", self.mu_min > 0, "> 0"),
@@ -298,8 +298,25 @@ class ILQGConfig(InitialControllerConfig):
             ("min_ratio", 0 <= self.min_ratio < 1, "in [0, 1)"),
             ("tol", self.tol >= 0, ">= 0"),
             ("fd_eps", self.fd_eps > 0, "> 0"),
-            ("ctrl_var", self.ctrl_var > 0, "> 0"),
+            ("threads", self.threads >= 0, ">= 0"),
         ])
+        _choice(self.section, self, "limits", ("none", "squash"))
+
+
+@dataclasses.dataclass(frozen=True)
+class ILQGConfig(InitialControllerConfig, ILQRConfig):
+    """`ilqg`: iLQG with the known model (MuJoCo's finite-difference derivatives), a planner
+    and the reference line of Levine & Abbeel 2014, sec. 5.1: one iteration is a backward
+    pass and a line search; it starts from one sample of `lqr`'s initial controller."""
+
+    section: ClassVar[str] = "ilqg."
+
+    ctrl_var: float = 1e-6  # action variance of the controller `eval` and `render` run
+
+    def __post_init__(self):
+        InitialControllerConfig.__post_init__(self)
+        ILQRConfig.__post_init__(self)
+        _check(self.section, self, [("ctrl_var", self.ctrl_var > 0, "> 0")])
 
 
 # ----------------------------------------------------------------------------- networks

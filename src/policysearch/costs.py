@@ -64,14 +64,15 @@ def _expand_one(cost: CostFn, x: jax.Array, u: jax.Array, t: jax.Array):
 
 
 @partial(jax.jit, static_argnums=0)
-def expand(cost: CostFn, X: jax.Array, U: jax.Array, goal: jax.Array | None = None) -> QuadraticCost:
+def expand(cost: CostFn, X: jax.Array, U: jax.Array, goal: jax.Array | None = None, t0=0) -> QuadraticCost:
     """Sample-averaged quadratic expansion. X: [N, T, dX], U: [N, T, dU], goal: [dG] or None
-    (then cost takes (x, u, t)).
+    (then cost takes (x, u, t)), t0: the time index of the first step (a planning window
+    from step t0).
 
     `cost` is a static argument: pass the same (hashable) function each call, e.g.
     a task's bound `cost` method, so the compiled expansion is reused.
     """
-    ts = jnp.arange(X.shape[1])
+    ts = t0 + jnp.arange(X.shape[1])
     bound = _bind(cost, goal)
     one = lambda x, u, t: _expand_one(bound, x, u, t)  # noqa: E731
     per_t = jax.vmap(one, in_axes=(0, 0, 0))

@@ -1,4 +1,4 @@
-"""`ilqg`: iLQG with the known model, one plan per training condition (`policysearch.ilqg`;
+"""`ilqg`: iLQG with the known model, one plan per training condition (`policysearch.ilqr`;
 docs/maths.md sec. 5). A planner, not a learner: it draws no samples from the task (its
 `samples` and `env_steps` stay 0; `model_steps` counts the control steps it simulated), and
 Levine & Abbeel 2014 (sec. 5.1) show its result as a horizontal line.
@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from policysearch import ilqg, lingauss, local_lqr
+from policysearch import ilqr, lingauss, local_lqr
 from policysearch.algos import AlgorithmError, Curve, condition_columns, controller_curves
 from policysearch.arrays import nanmean
 from policysearch.config import ILQGConfig as Config
@@ -42,26 +42,31 @@ class State(NamedTuple):
     samples: jax.Array  # [] int, always 0: no samples of the task
     env_steps: jax.Array  # [] int, always 0
     model_steps: jax.Array  # [] int, control steps simulated in the model
-    U: jax.Array  # [M, T, dU] the plans' actions
+    V: jax.Array  # [M, T, dU] the plans' variable (their actions without limits; `ilqr.Plant.actions`)
     mu: jax.Array  # [M] regularization
     delta: jax.Array  # [M] the schedule's current factor
     done: jax.Array  # [M] bool: converged (mu beyond mu_max)
     ctrl: LinearGaussian  # [M, T, ...] the plans as controllers on x
 
 
-def _models(task) -> list[ilqg.Model]:
+def _plants(config: Config, task) -> list[ilqr.Plant]:
     # MjData per condition, built once per process (the state is only arrays)
-    cache = task.__dict__.setdefault("_ilqg_models", {})
+    cache = task.__dict__.setdefault("_ilqr_plants", {})
     out = []
     for c in task.train_conditions:
-        if c.name not in cache:
-            cache[c.name] = ilqg.Model(task, c)
-        out.append(cache[c.name])
+        key = (c.name, config.fd_eps, config.centred, config.limits, config.threads)
+        if key not in cache:
+            cache[key] = ilqr.Plant(task, c, config)
+        out.append(cache[key])
     return out
 
 
-def _controller(config: Config, traj: ilqg.Trajectory, K_s: np.ndarray, G: np.ndarray) -> LinearGaussian:
+def _controller(config: Config, plant: ilqr.Plant, traj: ilqr.Trajectory, K_s: np.ndarray,
+                G: np.ndarray) -> LinearGaussian:
+    """The plan and its feedback as a controller on x: u = U + J K_s G^+ (x - X), with
+    J = du/dv (1 without limits)."""
     dU = traj.U.shape[1]
+    K_s = plant.actions(traj.V)[1][:, :, None] * K_s
     K = np.einsum("tus,tsx->tux", K_s, np.linalg.pinv(G))
     k = traj.U - np.einsum("tux,tx->tu", K, traj.X)
     T = len(k)
@@ -70,22 +75,22 @@ def _controller(config: Config, traj: ilqg.Trajectory, K_s: np.ndarray, G: np.nd
 
 
 def init(config: Config, task, key: jax.Array) -> State:
-    Us, ctrls = [], []
+    Vs, ctrls = [], []
     key, sub = jax.random.split(jnp.asarray(key, jnp.uint32))
     noise = np.asarray(jax.random.normal(sub, (len(task.train_conditions), task.T, task.dU)), np.float64)
-    for m, c, eps in zip(_models(task), task.train_conditions, noise):
+    for m, c, eps in zip(_plants(config, task), task.train_conditions, noise):
         ctrl0 = jax.tree.map(np.asarray, local_lqr.initial_controller(config, task, c))
         # one sample of the initial controller: at a symmetric start (the straight swimmer) the
         # mean's plan is a saddle point with zero gradient, from which iLQG cannot move
         traj = m.rollout(np.zeros((task.T, task.dU)),
                          policy=lambda t, x: ctrl0.K[t] @ x + ctrl0.k[t] + ctrl0.chol_S[t] @ eps[t])
-        Us.append(traj.U)
+        Vs.append(traj.V)
         G = np.stack([np.eye(task.dX, m.nS)] * task.T)  # placeholder until the first linearization
-        ctrls.append(_controller(config, traj, np.zeros((task.T, task.dU, m.nS)), G))
-    M = len(Us)
+        ctrls.append(_controller(config, m, traj, np.zeros((task.T, task.dU, m.nS)), G))
+    M = len(Vs)
     ctrl = LinearGaussian(*(np.stack(p) for p in zip(*ctrls)))
     return jax.device_put(State(np.asarray(0), np.asarray(key), np.asarray(0), np.asarray(0),
-                                np.asarray(M * task.T), np.stack(Us), np.full(M, config.mu_init), np.ones(M),
+                                np.asarray(M * task.T), np.stack(Vs), np.full(M, config.mu_init), np.ones(M),
                                 np.zeros(M, bool), ctrl))
 
 
@@ -98,57 +103,28 @@ def collect(config: Config, task, state: State, sampler, key):
     return None
 
 
-def _improve(config: Config, model: ilqg.Model, U: np.ndarray, mu: float, delta: float):
-    """One iLQG iteration from the plan U. Returns (traj, mu, delta, done, alpha, info)."""
-    traj = model.rollout(U)
-    steps = 1
-    if traj.diverged:
-        return traj, traj, mu, delta, True, np.nan, "diverged", steps, None, None
-    A, B, G = model.linearize(traj, config.fd_eps)
-    ls, lu, lss, lus, luu = ilqg.cost_expansion(model, traj, G)
-    J = float(np.sum(traj.cost))
-    while True:
-        gains = ilqg.backward(A, B, ls, lu, lss, lus, luu, mu)
-        if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
-            return traj, traj, mu, delta, True, np.nan, "converged", steps, None, G
-        if gains.ok:
-            for j in range(config.backtracks):
-                alpha = 0.5**j
-                new = model.rollout(U, ref=traj, gains=gains, alpha=alpha)
-                steps += 1
-                expected = -(alpha * gains.dV[0] + alpha**2 * gains.dV[1])
-                fall = J - float(np.sum(new.cost))
-                if not new.diverged and fall > 0 and fall >= config.min_ratio * expected:
-                    delta = min(1.0 / config.mu_factor, delta / config.mu_factor)
-                    mu = mu * delta
-                    mu = 0.0 if mu < config.mu_min else mu
-                    return traj, new, mu, delta, False, alpha, "", steps, gains, G
-        delta = max(config.mu_factor, delta * config.mu_factor)
-        mu = max(config.mu_min, mu * delta)
-        if mu > config.mu_max:
-            return traj, traj, mu, delta, True, np.nan, "converged", steps, None, G
-
-
 def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     t0 = time.perf_counter()
-    Us, mus, deltas, dones, ctrls = [], [], [], [], []
+    Vs, mus, deltas, dones, ctrls = [], [], [], [], []
     out, events, model_steps = {}, [], 0
-    for m, (model, c) in enumerate(zip(_models(task), task.train_conditions)):
-        U = np.asarray(state.U[m])
-        mu, delta, done = float(state.mu[m]), float(state.delta[m]), bool(state.done[m])
+    for m, (plant, c) in enumerate(zip(_plants(config, task), task.train_conditions)):
+        schedule = ilqr.Schedule(float(state.mu[m]), float(state.delta[m]))
+        done = bool(state.done[m])
         ctrl = jax.tree.map(lambda a: np.asarray(a[m]), state.ctrl)
+        new = plant.rollout(np.asarray(state.V[m]))  # the plan (a checkpoint keeps only its variable)
+        model_steps += task.T
         alpha = np.nan
-        if done:
-            traj = new = model.rollout(U)
-            model_steps += task.T
-        else:
-            traj, new, mu, delta, done, alpha, event, steps, gains, G = _improve(config, model, U, mu, delta)
-            model_steps += steps * task.T
-            if event:
-                events.append(f"cond{m}:{event}")
-            if gains is not None:
-                ctrl = _controller(config, new, gains.K, G)
-        Us.append(new.U)
+        if not done:
+            it = ilqr.iterate(plant, new, schedule)
+            new, schedule, alpha = it.traj, it.schedule, it.alpha
+            model_steps += it.model_steps
+            done = bool(it.event)
+            if it.event:
+                events.append(f"cond{m}:{it.event}")
+            if it.gains is not None:
+                ctrl = _controller(config, plant, new, it.gains.K, it.G)
+        mu, delta = schedule
+        Vs.append(new.V)
         mus.append(mu)
         deltas.append(delta)
         dones.append(done)
@@ -159,7 +135,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
         out[f"cond{m}/alpha"] = alpha
         for name, values in task.metric_extras(new.X[None], new.U[None], c).items():
             out.setdefault(f"extra/{name}", []).append(float(np.asarray(values)[0]))
-    M = len(Us)
+    M = len(Vs)
     metrics = {k: (nanmean(v) if isinstance(v, list) else v) for k, v in out.items()}
     for k in ("cost", "metric", "mu", "alpha"):
         metrics[k] = nanmean([out[f"cond{m}/{k}"] for m in range(M)])
@@ -169,7 +145,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     metrics["time/update_s"] = time.perf_counter() - t0
     ctrl = LinearGaussian(*(np.stack(p) for p in zip(*ctrls)))
     state = State(state.iteration + 1, state.key, state.samples, state.env_steps,
-                  np.asarray(int(state.model_steps) + model_steps), np.stack(Us), np.asarray(mus),
+                  np.asarray(int(state.model_steps) + model_steps), np.stack(Vs), np.asarray(mus),
                   np.asarray(deltas), np.asarray(dones), ctrl)
     return jax.device_put(state), metrics
 

@@ -1,0 +1,445 @@
+"""iLQR/iLQG with the known model on MuJoCo's own derivatives (Li & Todorov 2004; Tassa,
+Erez & Todorov 2012): the planner of paper 2's trajectory optimization, the reference line
+of Levine & Abbeel 2014 (sec. 5.1), and the walker demonstration's receding-horizon gait.
+docs/maths.md sec. 5.2.
+
+It plans in MuJoCo's own state s = (qpos in the tangent space, qvel, act), of dimension
+nS = 2 nv + na, whose derivatives MuJoCo gives by finite differences (`mjd_transitionFD`,
+forward or centred); one control step is the task's frame_skip physics steps, chained:
+
+    A = A_n ... A_1,   B = sum_j A_n ... A_{j+1} B_j   (the control held over the n steps).
+
+The task's cost is a function of its state x = g(s) (`task.state`) and u; its expansion
+(`costs.expand`) is carried to s with the Jacobian G = dg/ds (central differences),
+Gauss-Newton style: l_s = G^T l_x, l_ss = G^T l_xx G, l_us = l_ux G.
+
+Control limits (`limits="squash"`): the planner's variable is v and the motor gets
+u = mid + half tanh(v) inside the actuators' ctrlrange, so every plan and every line-search
+rollout respects the limits without clipping; B and the cost's u-derivatives are chained
+through du/dv (Gauss-Newton again: l_vv = J l_uu J, the tanh's curvature times l_u is left
+out, which keeps l_vv positive semi-definite). Without limits v = u.
+
+Backward pass: `lqr.backward` on the deviations (ds, dv) with Levenberg-Marquardt
+regularization of the control Hessian, Q~_uu = Q_uu + mu I, giving dv = k + K ds. The
+predicted change of a step alpha is alpha dV_1 + alpha^2 dV_2 with dV_1 = sum k^T Q_u,
+dV_2 = sum 1/2 k^T Q_uu k (unregularized Q). A forward pass v = v_hat + alpha k + K (s - s_hat)
+over alpha = 1, 1/2, ... accepts the first rollout whose cost falls by more than 0 and by at
+least `min_ratio` times the prediction. mu's schedule is Tassa et al.'s: after a success
+delta = min(1/f, delta/f), mu = mu delta (0 below mu_min); after a failure (Q~_uu not
+positive definite, or no step accepted) delta = max(f, delta f), mu = max(mu_min, mu delta).
+The planner stops when the predicted fall is below tol |cost| ("converged"), or when mu
+passes mu_max ("no_descent": no step decreases the cost even at the largest regularization),
+keeping the best plan it found.
+
+Everything here runs on NumPy with MuJoCo; shapes: T steps, dU actions, nS MuJoCo tangent
+states, dX task states.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from policysearch import costs, lqr
+from policysearch.config import ILQRConfig as Config
+from policysearch.dynamics import LinearDynamics
+from policysearch.tasks.base import Physics
+
+SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
+
+__all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
+           "mpc", "squash"]
+
+
+class Trajectory(NamedTuple):
+    """A deterministic rollout of the model."""
+
+    X: np.ndarray  # [T, dX] task states
+    U: np.ndarray  # [T, dU] actions the motors got
+    V: np.ndarray  # [T, dU] the planner's variable (= U without limits)
+    states: np.ndarray  # [T, nstate] MuJoCo states (SPEC) at each step
+    cost: np.ndarray  # [T] per-step costs
+    diverged: bool
+
+
+class Gains(NamedTuple):
+    """A backward pass's result: dv = k + K ds around the trajectory it was computed on."""
+
+    k: np.ndarray  # [T, dU] open-loop steps
+    K: np.ndarray  # [T, dU, nS] feedback on s - s_hat
+    dV: np.ndarray  # [2]: the predicted cost change is alpha dV[0] + alpha^2 dV[1]
+    ok: bool  # every regularized Q_uu was positive definite
+
+
+class Schedule(NamedTuple):
+    """The regularization schedule."""
+
+    mu: float
+    delta: float = 1.0
+
+
+class Result(NamedTuple):
+    """What `optimize` returns."""
+
+    traj: Trajectory  # the best plan found
+    gains: Gains | None  # the last accepted step's gains (None if no step was accepted)
+    G: np.ndarray | None  # [T, dX, nS] dx/ds along the plan the gains were computed on
+    costs: list[float]  # total cost after each iteration (the first entry: the initial plan)
+    schedule: Schedule
+    reason: str  # "converged", "no_descent", "iterations" or "diverged" (the initial plan)
+    iterations: int
+    model_steps: int  # control steps simulated
+
+
+def squash(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """u = mid + half tanh(v) and du/dv (elementwise), for limits lo < hi [dU]."""
+    mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+    th = np.tanh(v)
+    return mid + half * th, half * (1.0 - th**2)
+
+
+def unsquash(u: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float = 1e-3) -> np.ndarray:
+    """v with squash(v) = u, u clipped to [lo, hi] shrunk by margin x the range."""
+    mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+    return np.arctanh(np.clip((u - mid) / half, -1 + margin, 1 - margin))
+
+
+class Plant:
+    """One condition's MuJoCo model as the planner's known dynamics, stepped and linearized at
+    control-step resolution."""
+
+    def __init__(self, task, condition, config: Config = Config()):
+        self.task, self.condition, self.config = task, condition, config
+        self.model = task.model(condition)
+        self.data = mujoco.MjData(self.model)
+        task.reset(self.model, self.data, condition)
+        self.start = self.get()
+        goal = task.condition_goal(condition)
+        self.goal = jnp.asarray(goal) if goal.size else None
+        m = self.model
+        self.nS = 2 * m.nv + m.na
+        self.squashed = config.limits == "squash"
+        if self.squashed:
+            limited = m.actuator_ctrllimited.astype(bool)
+            if not limited.all():
+                names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or str(i)
+                         for i in np.flatnonzero(~limited)]
+                raise ValueError(f"limits='squash' needs ctrlrange on every actuator; without: {', '.join(names)}")
+            self.lo, self.hi = m.actuator_ctrlrange[:, 0].copy(), m.actuator_ctrlrange[:, 1].copy()
+        threads = config.threads or os.cpu_count() or 1
+        self.threads = max(1, threads)
+        self._datas = [mujoco.MjData(m) for _ in range(self.threads)]
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    # ----- states
+
+    def get(self, data: mujoco.MjData | None = None) -> np.ndarray:
+        s = np.empty(mujoco.mj_stateSize(self.model, SPEC))
+        mujoco.mj_getState(self.model, self.data if data is None else data, s, SPEC)
+        return s
+
+    def set(self, s: np.ndarray, data: mujoco.MjData | None = None) -> mujoco.MjData:
+        d = self.data if data is None else data
+        mujoco.mj_setState(self.model, d, s, SPEC)
+        mujoco.mj_forward(self.model, d)
+        return d
+
+    def x(self, data: mujoco.MjData | None = None) -> np.ndarray:
+        """The task's state x [dX] of the data."""
+        return self.task.state(Physics.of([self.data if data is None else data]), self.condition)[0]
+
+    def diff(self, s: np.ndarray, s_hat: np.ndarray) -> np.ndarray:
+        """s - s_hat in the tangent space [nS] (qpos by mj_differentiatePos)."""
+        m = self.model
+        qpos = slice(1, 1 + m.nq)  # SPEC starts with time
+        qvel = slice(1 + m.nq, 1 + m.nq + m.nv)
+        act = slice(1 + m.nq + m.nv, 1 + m.nq + m.nv + m.na)
+        dq = np.zeros(m.nv)
+        mujoco.mj_differentiatePos(m, dq, 1.0, s_hat[qpos], s[qpos])
+        return np.concatenate([dq, s[qvel] - s_hat[qvel], s[act] - s_hat[act]])
+
+    def actions(self, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The motors' u and du/dv for the planner's variable V [..., dU]."""
+        if self.squashed:
+            return squash(V, self.lo, self.hi)
+        return V, np.ones_like(V)
+
+    def variable(self, U: np.ndarray) -> np.ndarray:
+        """The planner's variable for actions U (inside the limits when squashed)."""
+        return unsquash(U, self.lo, self.hi) if self.squashed else np.asarray(U, float)
+
+    # ----- rollouts
+
+    def step_costs(self, X: np.ndarray, U: np.ndarray, t0: int = 0) -> np.ndarray:
+        return np.asarray(costs.evaluate(self.task.cost, jnp.asarray(X[None]), jnp.asarray(U[None]), self.goal,
+                                         t0))[0]
+
+    def rollout(self, V: np.ndarray, ref: Trajectory | None = None, gains: Gains | None = None,
+                alpha: float = 1.0, policy=None, start: np.ndarray | None = None, t0: int = 0) -> Trajectory:
+        """A rollout from `start` (default: the condition's initial state) of the planner's
+        variable V [T, dU]; or, with a reference and gains, v = V_ref + alpha k + K (s - s_ref);
+        or of policy(t, x) -> u (actions, not v). t0: the time index of the first step (for
+        the cost). A state that is not finite or beyond the task's max_abs_state marks the
+        rollout diverged (infinite cost)."""
+        task, m, d = self.task, self.model, self.data
+        T = V.shape[0]
+        self.set(self.start if start is None else start)
+        X, Vs, states = np.zeros((T, task.dX)), np.zeros_like(V, dtype=float), np.zeros((T, self.start.size))
+        diverged = False
+        for t in range(T):
+            states[t] = self.get()
+            x = self.x()
+            if not np.all(np.isfinite(x)) or np.any(np.abs(x) > task.max_abs_state):
+                diverged = True
+                X[t:], Vs[t:] = X[max(t - 1, 0)], 0.0
+                break
+            X[t] = x
+            if policy is not None:
+                u = np.asarray(policy(t, x), float)
+                Vs[t] = self.variable(u)
+            elif gains is not None:
+                Vs[t] = ref.V[t] + alpha * gains.k[t] + gains.K[t] @ self.diff(states[t], ref.states[t])
+            else:
+                Vs[t] = V[t]
+            d.ctrl[:] = self.actions(Vs[t])[0]
+            mujoco.mj_step(m, d, nstep=task.frame_skip)
+            mujoco.mj_forward(m, d)
+        U = self.actions(Vs)[0]
+        c = self.step_costs(X, U, t0) if not diverged else np.full(T, np.inf)
+        return Trajectory(X, U, Vs, states, c, diverged)
+
+    # ----- derivatives
+
+    def linearize(self, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A [T, nS, nS], B [T, nS, dU] of one control step in (s, u) and G [T, dX, nS] = dx/ds,
+        at every step of the trajectory; the time steps are split over the plant's threads."""
+        T = traj.U.shape[0]
+        nS, dU, dX = self.nS, traj.U.shape[1], self.task.dX
+        A, B, G = np.zeros((T, nS, nS)), np.zeros((T, nS, dU)), np.zeros((T, dX, nS))
+        chunks = [c for c in np.array_split(np.arange(T), self.threads) if c.size]
+        work = partial(self._linearize_steps, traj, A, B, G)
+        if self._pool is None or len(chunks) == 1:
+            for i, c in enumerate(chunks):
+                work(self._datas[i], c)
+        else:
+            list(self._pool.map(work, self._datas[: len(chunks)], chunks))
+        return A, B, G
+
+    def _linearize_steps(self, traj, A, B, G, d: mujoco.MjData, steps: np.ndarray) -> None:
+        m, cfg = self.model, self.config
+        nS, dU = self.nS, traj.U.shape[1]
+        Aj, Bj = np.zeros((nS, nS)), np.zeros((nS, dU))
+        for t in steps:
+            G[t] = self._state_jacobian(d, traj.states[t])
+            self.set(traj.states[t], d)
+            At, Bt = np.eye(nS), np.zeros((nS, dU))
+            d.ctrl[:] = traj.U[t]
+            for _ in range(self.task.frame_skip):
+                mujoco.mjd_transitionFD(m, d, cfg.fd_eps, cfg.centred, Aj, Bj, None, None)
+                At, Bt = Aj @ At, Aj @ Bt + Bj
+                mujoco.mj_step(m, d)
+            A[t], B[t] = At, Bt
+
+    def _state_jacobian(self, d: mujoco.MjData, s: np.ndarray) -> np.ndarray:
+        """dx/ds [dX, nS] at MuJoCo state s by central differences in the tangent space."""
+        m, eps = self.model, self.config.fd_eps
+        qpos = slice(1, 1 + m.nq)
+        J = np.zeros((self.task.dX, self.nS))
+        for i in range(self.nS):
+            xs = []
+            for sign in (1.0, -1.0):
+                p = s.copy()
+                if i < m.nv:
+                    dq = np.zeros(m.nv)
+                    dq[i] = sign * eps
+                    q = p[qpos].copy()
+                    mujoco.mj_integratePos(m, q, dq, 1.0)
+                    p[qpos] = q
+                else:
+                    p[1 + m.nq + (i - m.nv)] += sign * eps  # qvel, then act
+                self.set(p, d)
+                xs.append(self.x(d))
+            J[:, i] = (xs[0] - xs[1]) / (2 * eps)
+        return J
+
+
+def cost_expansion(plant: Plant, traj: Trajectory, G: np.ndarray, t0: int = 0):
+    """The cost's gradient and Hessian in (s, v) at every step: l_s [T, nS], l_v [T, dU],
+    l_ss [T, nS, nS], l_vs [T, dU, nS], l_vv [T, dU, dU] (chained through u(v) when squashed)."""
+    dX = traj.X.shape[1]
+    q = costs.expand(plant.task.cost, jnp.asarray(traj.X[None]), jnp.asarray(traj.U[None]), plant.goal, t0)
+    C, c = np.asarray(q.C), np.asarray(q.c)  # [T, ...] absolute coordinates: grad = C z + c
+    z = np.concatenate([traj.X, traj.U], axis=1)
+    grad = np.einsum("tij,tj->ti", C, z) + c
+    lx, lu = grad[:, :dX], grad[:, dX:]
+    lxx, lux, luu = C[:, :dX, :dX], C[:, dX:, :dX], C[:, dX:, dX:]
+    Gt = np.swapaxes(G, 1, 2)
+    J = plant.actions(traj.V)[1]  # [T, dU] du/dv
+    return (np.einsum("tsx,tx->ts", Gt, lx), J * lu, Gt @ lxx @ G, J[:, :, None] * (lux @ G),
+            J[:, :, None] * luu * J[:, None, :])
+
+
+@jax.jit
+def _lm_backward(A, B, ls, lu, lss, lus, luu, mu):
+    T, nS, dU = B.shape
+    C = jnp.concatenate([jnp.concatenate([lss, jnp.swapaxes(lus, 1, 2)], 2),
+                         jnp.concatenate([lus, luu + mu * jnp.eye(dU)], 2)], 1)
+    c = jnp.concatenate([ls, lu], 1)
+    F = jnp.concatenate([A, B], 2)
+    dyn = LinearDynamics(F, jnp.zeros((T, nS)), jnp.zeros((T, nS, nS)), jnp.zeros(nS), jnp.eye(nS))
+    bw = lqr.backward(C, c, dyn)
+    v_next = jnp.concatenate([bw.v[1:], jnp.zeros((1, nS))])  # the value's gradient at t + 1
+    Qu = lu + jnp.einsum("tsu,ts->tu", B, v_next)
+    Quu = bw.Quu - mu * jnp.eye(dU)
+    dV = jnp.stack([jnp.sum(bw.k * Qu), 0.5 * jnp.einsum("tu,tuv,tv->", bw.k, Quu, bw.k)])
+    return bw.K, bw.k, dV, bw.fail_t
+
+
+def backward(A, B, ls, lu, lss, lus, luu, mu: float) -> Gains:
+    """The Levenberg-Marquardt backward pass (module docstring) over T steps, by
+    `lqr.backward` on the deviations; the last step has no successor. Shapes as in
+    `cost_expansion`, A [T, nS, nS], B [T, nS, dU] (in v). ok=False when a regularized
+    Q_uu is not positive definite."""
+    K, k, dV, fail_t = _lm_backward(*(jnp.asarray(a) for a in (A, B, ls, lu, lss, lus, luu)), mu)
+    K, k, dV = np.asarray(K), np.asarray(k), np.asarray(dV)
+    ok = int(fail_t) < 0 and bool(np.all(np.isfinite(K)) and np.all(np.isfinite(k)))
+    return Gains(k, K, dV, ok)
+
+
+def _grow(config: Config, s: Schedule) -> Schedule:
+    delta = max(config.mu_factor, s.delta * config.mu_factor)
+    return Schedule(max(config.mu_min, s.mu * delta), delta)
+
+
+def _shrink(config: Config, s: Schedule) -> Schedule:
+    delta = min(1.0 / config.mu_factor, s.delta / config.mu_factor)
+    mu = s.mu * delta
+    return Schedule(0.0 if mu < config.mu_min else mu, delta)
+
+
+class Step(NamedTuple):
+    """One iteration's outcome."""
+
+    traj: Trajectory  # the new plan (the old one when no step was accepted)
+    gains: Gains | None  # the accepted step's gains (around the old plan)
+    G: np.ndarray | None  # [T, dX, nS] dx/ds along the old plan
+    schedule: Schedule
+    alpha: float  # the accepted step size (nan if none)
+    event: str  # "", "converged", "no_descent" or "diverged"
+    model_steps: int  # control steps simulated
+
+
+def iterate(plant: Plant, traj: Trajectory, schedule: Schedule, start: np.ndarray | None = None,
+            t0: int = 0) -> Step:
+    """One iLQR iteration from the plan `traj` (a rollout of `plant`): linearize, the
+    regularized backward pass, the line search; mu grows until a step is accepted, the
+    predicted fall is below tol |cost| (converged) or mu passes mu_max (no_descent)."""
+    config = plant.config
+    T = traj.U.shape[0]
+    if traj.diverged:
+        return Step(traj, None, None, schedule, np.nan, "diverged", 0)
+    A, B_u, G = plant.linearize(traj)
+    B = B_u * plant.actions(traj.V)[1][:, None, :]  # in v
+    ls, lv, lss, lvs, lvv = cost_expansion(plant, traj, G, t0)
+    J = float(np.sum(traj.cost))
+    steps = 0
+    while True:
+        gains = backward(A, B, ls, lv, lss, lvs, lvv, schedule.mu)
+        if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
+            return Step(traj, None, G, schedule, np.nan, "converged", steps)
+        if gains.ok:
+            for j in range(config.backtracks):
+                alpha = 0.5**j
+                new = plant.rollout(traj.V, ref=traj, gains=gains, alpha=alpha, start=start, t0=t0)
+                steps += T
+                expected = -(alpha * gains.dV[0] + alpha**2 * gains.dV[1])
+                fall = J - float(np.sum(new.cost))
+                if not new.diverged and fall > 0 and fall >= config.min_ratio * expected:
+                    return Step(new, gains, G, _shrink(config, schedule), alpha, "", steps)
+        schedule = _grow(config, schedule)
+        if schedule.mu > config.mu_max:
+            return Step(traj, None, G, schedule, np.nan, "no_descent", steps)
+
+
+def optimize(plant: Plant, V: np.ndarray, iterations: int, schedule: Schedule | None = None,
+             start: np.ndarray | None = None, t0: int = 0) -> Result:
+    """iLQR from the planner's variable V [T, dU] (actions without limits; see
+    `Plant.variable`) for at most `iterations` iterations, from `start` (default: the
+    condition's initial state). Returns the best plan and why it stopped."""
+    schedule = schedule or Schedule(plant.config.mu_init)
+    traj = plant.rollout(V, start=start, t0=t0)
+    history, steps = [float(np.sum(traj.cost))], V.shape[0]
+    if traj.diverged:
+        return Result(traj, None, None, history, schedule, "diverged", 0, steps)
+    gains = G = None
+    reason, done = "iterations", 0
+    for done in range(1, iterations + 1):
+        out = iterate(plant, traj, schedule, start, t0)
+        steps += out.model_steps
+        schedule = out.schedule
+        if out.gains is not None:
+            traj, gains, G = out.traj, out.gains, out.G
+        history.append(float(np.sum(traj.cost)))
+        if out.event:
+            reason = out.event
+            break
+    return Result(traj, gains, G, history, schedule, reason, done, steps)
+
+
+class MPCResult(NamedTuple):
+    """What `mpc` returns: the executed closed loop, an exact open-loop replay from the start."""
+
+    X: np.ndarray  # [steps, dX] executed states
+    U: np.ndarray  # [steps, dU] executed actions
+    states: np.ndarray  # [steps, nstate] MuJoCo states
+    window_costs: np.ndarray  # [windows] the planned window's cost at each replanning
+    reasons: list[str]  # why each window's optimization stopped
+
+
+def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, first_iterations: int | None = None,
+        V: np.ndarray | None = None, log=None) -> MPCResult:
+    """Receding-horizon iLQR (model-predictive control) on one continuing simulation (the
+    "world") from the condition's initial state: a window of `horizon` control steps is
+    optimized from the world's state (warm-started from the last plan, shifted), its first
+    `commit` actions are executed, and so on until `steps` are executed. The cost's time
+    index is the world's step. The regularization carries from window to window.
+    first_iterations: the first window's iterations (default 3x)."""
+    if not (1 <= commit <= horizon):
+        raise ValueError(f"mpc: commit={commit} must be in [1, horizon={horizon}]")
+    dU = plant.model.nu
+    V = np.zeros((horizon, dU)) if V is None else np.asarray(V, float)
+    world = plant.start.copy()
+    X, U, S = np.zeros((steps, plant.task.dX)), np.zeros((steps, dU)), np.zeros((steps, plant.start.size))
+    schedule = Schedule(plant.config.mu_init)
+    window_costs, reasons = [], []
+    for w in range(0, steps, commit):
+        its = (first_iterations or 3 * iterations) if w == 0 else iterations
+        res = optimize(plant, V, its, schedule, start=world, t0=w)
+        if res.reason == "diverged":  # the warm start blew up: start the window from rest
+            res = optimize(plant, np.zeros_like(V), its, schedule, start=world, t0=w)
+        schedule = Schedule(min(res.schedule.mu, 1.0) if res.schedule.mu > 0 else 0.0, 1.0)
+        n = min(commit, steps - w)
+        X[w:w + n], U[w:w + n], S[w:w + n] = res.traj.X[:n], res.traj.U[:n], res.traj.states[:n]
+        world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1])
+        window_costs.append(float(np.sum(res.traj.cost)))
+        reasons.append(res.reason)
+        V = np.concatenate([res.traj.V[n:], np.repeat(res.traj.V[-1:], n, axis=0)])
+        if log is not None:
+            log(w, res)
+    return MPCResult(X, U, S, np.asarray(window_costs), reasons)
+
+
+def _advance(plant: Plant, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The MuJoCo state one control step after state s under action u."""
+    d = plant.set(s)
+    d.ctrl[:] = u
+    mujoco.mj_step(plant.model, d, nstep=plant.task.frame_skip)
+    mujoco.mj_forward(plant.model, d)
+    return plant.get()

@@ -1,0 +1,282 @@
+"""iLQR/iLQG with the known model: the backward pass against the exact solution of a linear-
+quadratic problem, MuJoCo's finite differences against a linear model's analytic derivatives
+and against perturbed rollouts, one-iteration convergence on a linear system, a pendulum
+swing-up within torque limits, receding-horizon control, and the `ilqg` planner on tasks."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from policysearch import ilqr, tasks
+from policysearch.run import TrainConfig, metric_columns_equal, read_metrics, train
+from policysearch.tasks.base import Condition, Task
+
+
+def _lq_problem(rng, T=6, nS=3, dU=2):
+    A = np.eye(nS) + 0.2 * rng.normal(size=(T, nS, nS))
+    B = rng.normal(size=(T, nS, dU))
+    Q = np.stack([M @ M.T for M in rng.normal(size=(T, nS, nS))])
+    R = np.stack([M @ M.T + np.eye(dU) for M in rng.normal(size=(T, dU, dU))])
+    q, r = rng.normal(size=(T, nS)), rng.normal(size=(T, dU))
+    return A, B, Q, R, q, r
+
+
+def _cost(x, u, Q, R, q, r):
+    return sum(0.5 * x[t] @ Q[t] @ x[t] + q[t] @ x[t] + 0.5 * u[t] @ R[t] @ u[t] + r[t] @ u[t] for t in range(len(u)))
+
+
+def _simulate(A, B, x0, policy):
+    T, nS, dU = B.shape
+    x, u = np.zeros((T, nS)), np.zeros((T, dU))
+    x[0] = x0
+    for t in range(T):
+        u[t] = policy(t, x[t])
+        if t + 1 < T:
+            x[t + 1] = A[t] @ x[t] + B[t] @ u[t]
+    return x, u
+
+
+def test_backward_pass_solves_a_linear_quadratic_problem_exactly():
+    rng = np.random.default_rng(0)
+    A, B, Q, R, q, r = _lq_problem(rng)
+    T, nS, dU = B.shape
+    x0 = rng.normal(size=nS)
+    # The nominal plan u = 0 and its states; the expansion around it.
+    xn, un = _simulate(A, B, x0, lambda t, x: np.zeros(dU))
+    ls = np.einsum("tij,tj->ti", Q, xn) + q
+    lu = r.copy()
+    g = ilqr.backward(A, B, ls, lu, Q, np.zeros((T, dU, nS)), R, mu=0.0)
+    assert g.ok
+    xg, ug = _simulate(A, B, x0, lambda t, x: un[t] + g.k[t] + g.K[t] @ (x - xn[t]))
+    # The exact optimum: the cost is quadratic in the stacked actions, x = Phi x0 + Gamma u.
+    Phi, Gam = np.zeros((T, nS, nS)), np.zeros((T, nS, T, dU))
+    Phi[0] = np.eye(nS)
+    for t in range(T - 1):
+        Phi[t + 1] = A[t] @ Phi[t]
+        Gam[t + 1] = np.einsum("ij,jsu->isu", A[t], Gam[t])
+        Gam[t + 1, :, t] += B[t]
+    Gm = Gam.reshape(T, nS, T * dU)
+    H = sum(Gm[t].T @ Q[t] @ Gm[t] for t in range(T)) + np.kron(np.eye(T), np.eye(dU)) * 0
+    H += np.block([[R[t] if s == t else np.zeros((dU, dU)) for s in range(T)] for t in range(T)])
+    grad = sum(Gm[t].T @ (Q[t] @ Phi[t] @ x0 + q[t]) for t in range(T)) + r.reshape(-1)
+    u_star = np.linalg.solve(H, -grad).reshape(T, dU)
+    np.testing.assert_allclose(ug, u_star, atol=1e-9)
+    # the predicted change of the full step is exact for a quadratic problem
+    change = _cost(xg, ug, Q, R, q, r) - _cost(xn, un, Q, R, q, r)
+    np.testing.assert_allclose(change, g.dV[0] + g.dV[1], rtol=1e-9)
+
+
+def test_backward_pass_reports_an_indefinite_problem():
+    rng = np.random.default_rng(1)
+    A, B, Q, R, q, r = _lq_problem(rng)
+    T, nS, dU = B.shape
+    g = ilqr.backward(A, B, q, r, Q, np.zeros((T, dU, nS)), -R, mu=0.0)
+    assert not g.ok
+
+
+@pytest.mark.parametrize("name", ["swimmer-v0", "peg2d-v0"])
+def test_chained_derivatives_predict_a_perturbed_rollout(name):
+    task = tasks.make(name)
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=2))
+    rng = np.random.default_rng(2)
+    U = 0.3 * rng.normal(size=(task.T, task.dU))
+    ref = plant.rollout(U)
+    A, B, G = plant.linearize(ref)
+    serial = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1)).linearize(ref)
+    for a, b in zip((A, B, G), serial):  # the threads split the time steps, nothing else
+        np.testing.assert_array_equal(a, b)
+    du = 1e-4 * rng.normal(size=task.dU)
+    U2 = U.copy()
+    U2[3] += du
+    new = plant.rollout(U2)
+    for t, pred in ((4, B[3] @ du), (6, A[5] @ A[4] @ B[3] @ du)):
+        real = plant.diff(new.states[t], ref.states[t])
+        np.testing.assert_allclose(real, pred, atol=1e-3 * np.abs(pred).max())
+        # and the task's state moves by G times it
+        np.testing.assert_allclose(new.X[t] - ref.X[t], G[t] @ real, atol=2e-3 * np.abs(G[t] @ real).max() + 1e-12)
+
+
+# ----------------------------------------------------------------------------- small test tasks
+
+SPRING = """<mujoco><option timestep="0.01" integrator="Euler" gravity="0 0 0"/>
+<worldbody><body><joint name="x" type="slide" axis="1 0 0" stiffness="{k}" damping="0"/>
+<geom type="sphere" size="0.1" mass="{m}"/></body></worldbody>
+<actuator><motor joint="x" gear="{g}"/></actuator></mujoco>"""
+
+PENDULUM = """<mujoco><option timestep="0.01"/>
+<worldbody><body><joint name="hinge" type="hinge" axis="0 1 0" damping="0.05"/>
+<geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.03" mass="1"/></body></worldbody>
+<actuator><motor joint="hinge" ctrllimited="true" ctrlrange="-{limit} {limit}"/></actuator></mujoco>"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SmallConfig:
+    T: int = 40
+    frame_skip: int = 2
+
+
+class SpringMass(Task):
+    """A linear MuJoCo system: a mass on a spring (semi-implicit Euler), a quadratic cost."""
+
+    name, version, metric_name = "springmass", 0, "final |x|"
+    k, m, g = 4.0, 2.0, 3.0
+
+    def __init__(self, config: SmallConfig = SmallConfig()):
+        self.config, self.T, self.frame_skip = config, config.T, config.frame_skip
+        self.state_labels = ("x", "v")
+        self.obs_idx, self.pos_idx, self.vel_idx = np.arange(2), np.array([0]), np.array([1])
+        self.train_conditions = (Condition("train0", (1.0,), (0.5,)),)
+        self.test_conditions = ()
+
+    def make_model(self, condition):
+        return mujoco.MjModel.from_xml_string(SPRING.format(k=self.k, m=self.m, g=self.g))
+
+    def state(self, phys, condition):
+        return np.concatenate([phys.qpos, phys.qvel], axis=1)
+
+    def cost_terms(self, x, u, t):
+        final = jnp.where(t == self.T - 1, 10.0, 1.0)
+        return {"state": final * (x[0] ** 2 + 0.1 * x[1] ** 2), "action": 0.05 * jnp.sum(u**2)}
+
+    def metric(self, X, U, condition):
+        return np.abs(X[:, -1, 0])
+
+    def analytic(self):
+        """A, B of one control step: per physics step v' = v + h (g u - k x)/m, x' = x + h v'."""
+        h = 0.01
+        A1 = np.array([[1 - h * h * self.k / self.m, h], [-h * self.k / self.m, 1.0]])
+        B1 = np.array([[h * h * self.g / self.m], [h * self.g / self.m]])
+        A, B = np.eye(2), np.zeros((2, 1))
+        for _ in range(self.frame_skip):
+            A, B = A1 @ A, A1 @ B + B1
+        return A, B
+
+
+class Pendulum(Task):
+    """Swing-up with a torque limit below the weight's torque (m g l / 2 = 2.45 N m)."""
+
+    name, version, metric_name = "pendulum", 0, "final angle from upright"
+    limit = 1.5
+
+    def __init__(self, config: SmallConfig = SmallConfig(T=150, frame_skip=2)):
+        self.config, self.T, self.frame_skip = config, config.T, config.frame_skip
+        self.state_labels = ("theta", "omega")
+        self.obs_idx, self.pos_idx, self.vel_idx = np.arange(2), np.array([0]), np.array([1])
+        self.train_conditions = (Condition("train0", (0.0,), (0.0,)),)
+        self.test_conditions = ()
+
+    def make_model(self, condition):
+        return mujoco.MjModel.from_xml_string(PENDULUM.format(limit=self.limit))
+
+    def state(self, phys, condition):
+        return np.concatenate([phys.qpos, phys.qvel], axis=1)
+
+    def cost_terms(self, x, u, t):
+        final = jnp.where(t == self.T - 1, 100.0, 0.1)
+        up = 1.0 + jnp.cos(x[0])  # 0 upright (theta = pi), 2 hanging
+        return {"up": final * (up + 0.01 * x[1] ** 2), "action": 1e-3 * jnp.sum(u**2)}
+
+    def metric(self, X, U, condition):
+        return np.abs(np.angle(np.exp(1j * (X[:, -1, 0] - np.pi))))
+
+
+@pytest.mark.parametrize("centred", [True, False])
+def test_finite_differences_match_a_linear_models_analytic_derivatives(centred):
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(centred=centred, threads=1))
+    traj = plant.rollout(np.full((task.T, 1), 0.3))
+    A, B, G = plant.linearize(traj)
+    A_ref, B_ref = task.analytic()
+    np.testing.assert_allclose(A, np.broadcast_to(A_ref, A.shape), atol=1e-7)
+    np.testing.assert_allclose(B, np.broadcast_to(B_ref, B.shape), atol=1e-7)
+    np.testing.assert_allclose(G, np.broadcast_to(np.eye(2), G.shape), atol=1e-7)
+
+
+def _lq_optimum(task, x0):
+    """The exact optimum of SpringMass's problem by stacked least squares."""
+    A, B = task.analytic()
+    T = task.T
+    w = np.where(np.arange(T) == T - 1, 10.0, 1.0)
+    Phi, Gam = np.zeros((T, 2, 2)), np.zeros((T, 2, T))
+    Phi[0] = np.eye(2)
+    for t in range(T - 1):
+        Phi[t + 1] = A @ Phi[t]
+        Gam[t + 1] = A @ Gam[t]
+        Gam[t + 1, :, t] += B[:, 0]
+    Q = [w[t] * np.diag([1.0, 0.1]) for t in range(T)]
+    H = sum(2 * Gam[t].T @ Q[t] @ Gam[t] for t in range(T)) + 2 * 0.05 * np.eye(T)
+    g = sum(2 * Gam[t].T @ Q[t] @ Phi[t] @ x0 for t in range(T))
+    return np.linalg.solve(H, -g)
+
+
+def test_ilqr_on_a_linear_system_converges_in_one_iteration_to_the_lqr_solution():
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(mu_init=0.0, threads=1))
+    u_star = _lq_optimum(task, np.array([1.0, 0.5]))
+    res = ilqr.optimize(plant, np.zeros((task.T, 1)), iterations=1)
+    assert res.reason == "iterations" and res.iterations == 1
+    np.testing.assert_allclose(res.traj.U[:, 0], u_star, atol=1e-6 * np.abs(u_star).max())
+    # and from there the next iteration predicts no further fall
+    again = ilqr.iterate(plant, res.traj, res.schedule)
+    assert again.event == "converged"
+
+
+def test_ilqr_stops_without_descent_at_the_largest_regularization_and_keeps_its_best_plan():
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(tol=0.0, mu_max=1e3, threads=1))
+    res = ilqr.optimize(plant, np.zeros((task.T, 1)), iterations=200)
+    assert res.reason == "no_descent", res.reason
+    assert all(b <= a for a, b in zip(res.costs, res.costs[1:]))  # never accepts a worse plan
+    assert float(np.sum(res.traj.cost)) == min(res.costs)
+    u_star = _lq_optimum(task, np.array([1.0, 0.5]))
+    np.testing.assert_allclose(res.traj.U[:, 0], u_star, atol=1e-4 * np.abs(u_star).max())
+
+
+def test_ilqr_swings_a_torque_limited_pendulum_up():
+    task = Pendulum()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(limits="squash", threads=1))
+    V0 = 0.1 * np.random.default_rng(0).normal(size=(task.T, 1))  # hanging at rest is a saddle point
+    res = ilqr.optimize(plant, V0, iterations=100)
+    assert np.all(np.abs(res.traj.U) <= task.limit + 1e-12)  # the limits hold in every rollout by construction
+    assert np.abs(res.traj.U).max() > 0.99 * task.limit  # and bind: a direct lift is impossible
+    assert float(task.metric(res.traj.X[None], res.traj.U[None], None)[0]) < 0.1, res.reason
+
+
+def test_mpc_replays_exactly_and_regulates_the_linear_system():
+    task = SpringMass(SmallConfig(T=30))
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    out = ilqr.mpc(plant, steps=30, horizon=15, commit=3, iterations=3)
+    assert len(out.reasons) == 10
+    replay = plant.rollout(out.U)  # the executed actions, open loop from the start
+    np.testing.assert_array_equal(replay.X, out.X)
+    # shorter windows than the episode cost something against the full plan, but not much
+    mpc_cost = float(np.sum(replay.cost))
+    full = float(np.sum(ilqr.optimize(plant, np.zeros((30, 1)), 5).traj.cost))
+    idle = float(np.sum(plant.rollout(np.zeros((30, 1))).cost))
+    assert full <= mpc_cost < full + 0.5 * (idle - full), (full, mpc_cost, idle)
+    # one window over the whole episode is the plan itself
+    whole = ilqr.mpc(plant, steps=30, horizon=30, commit=30, iterations=5, first_iterations=5)
+    np.testing.assert_allclose(float(np.sum(plant.rollout(whole.U).cost)), full, rtol=1e-9)
+    with pytest.raises(ValueError, match="commit"):
+        ilqr.mpc(plant, steps=10, horizon=5, commit=6, iterations=1)
+
+
+def test_squash_needs_limits_on_every_actuator():
+    task = SpringMass()
+    with pytest.raises(ValueError, match="ctrlrange on every actuator"):
+        ilqr.Plant(task, task.train_conditions[0], ilqr.Config(limits="squash"))
+
+
+def test_ilqg_plans_on_pointmass_and_resumes_exactly(tmp_path):
+    train(TrainConfig(task="pointmass-v0", algo="ilqg", iterations=6, seed=0, out=tmp_path / "a"))
+    rows = read_metrics(tmp_path / "a" / "metrics.csv")
+    assert all(int(r["samples"]) == 0 for r in rows)  # a planner: no samples of the task
+    costs = [float(r["cost"]) for r in rows]
+    assert all(b <= a + 1e-9 for a, b in zip(costs, costs[1:])), costs  # the line search never accepts a worse plan
+    assert float(rows[-1]["metric"]) < 0.01  # every point mass ends at the origin
+    train(TrainConfig(task="pointmass-v0", algo="ilqg", iterations=2, seed=0, out=tmp_path / "b"))
+    train(TrainConfig(task="pointmass-v0", algo="ilqg", iterations=6, seed=0, out=tmp_path / "b"))
+    assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
