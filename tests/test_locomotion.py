@@ -216,7 +216,9 @@ def test_demo_loads_with_the_documented_contents(walker):
     meta = demo.meta
     assert meta["T"] == T and meta["dt"] == pytest.approx(walker.dt) and meta["frame_skip"] == walker.frame_skip
     assert meta["model_sha256"] == locomotion.model_digest("walker.xml")  # made for the shipped model
-    assert meta["task_config"] == json.loads(json.dumps(dataclasses.asdict(walker.config)))  # ... and cost
+    config = json.loads(json.dumps(dataclasses.asdict(walker.config)))
+    assert {k: config[k] for k in meta["task_config"]} == meta["task_config"]  # ... and cost
+    assert all("push" in k for k in set(config) - set(meta["task_config"]))  # settings added since: pushes only
     assert {"horizon", "commit", "iters", "track_state", "track_action"} <= set(meta["script_config"])
     np.testing.assert_array_equal(demo.X[0], walker.initial_state(walker.train_conditions[0]))
     assert not walker.fell(demo.X[None])[0] and demo.X[-1, 0] - demo.X[0, 0] > 3.0
@@ -252,3 +254,76 @@ def test_stabilized_demo_walks_3m_in_90_percent_of_noisy_rollouts(walker):
     result = check_demo(walker, demo.X, demo.U, demo.K, starts=50, samples=2, state_std=0.01,
                         action_std=0.05, seed=1)
     assert result["walked_3m"] >= 0.9, result
+
+
+# ----------------------------------------------------------------------------- push recovery
+
+PUSHES = ["train_push_force=300,-300", "train_push_onset=0.5,0.6", "test_push_force=250", "test_push_onset=0.7",
+          "T=120"]
+
+
+def test_push_conditions_come_from_the_options():
+    w = tasks.make("walker", PUSHES)
+    assert [c.name for c in w.train_conditions] == ["train0", "train1"] and len(w.test_conditions) == 1
+    p = w.train_conditions[1].push
+    assert p.force == (-300.0, 0.0, 0.0) and p.onset == 60 and p.steps == 10 and p.body == "torso"
+    assert all(c.qpos == w.config.home_qpos for c in w.train_conditions + w.test_conditions)
+
+
+@pytest.mark.parametrize("options, message", [
+    (["train_push_force=300", "train_push_onset=1.15", "T=120"], "ends past the horizon"),
+    (["train_push_force=300", "train_push_onset=-0.1"], "must be >= 0"),
+    (["train_push_force=300,200", "train_push_onset=1"], "one value per push"),
+    (["push_duration=-0.1"], "allowed: > 0"),
+    (["train_push_force=300", "train_push_onset=1", "push_duration=0.015"], "not a multiple of the control step"),
+])
+def test_bad_push_settings_are_refused_in_one_line(options, message):
+    with pytest.raises(tasks.TaskOptionError, match=message) as e:
+        tasks.make("walker", options)
+    assert "\n" not in str(e.value)
+
+
+def _open_loop(task, conditions, U):
+    policy = lambda t, x, noise: np.broadcast_to(U[t], x.shape[:2] + (task.dU,))  # noqa: E731
+    return LockstepSampler().sample(task, policy, conditions, 1, jax.random.PRNGKey(0), record=True)
+
+
+def test_a_push_acts_only_while_it_lasts_and_in_its_direction(walker):
+    w = tasks.make("walker", PUSHES)
+    demo = walker.demo()
+    still = dataclasses.replace(w.train_conditions[0], push=None)
+    traj = _open_loop(w, [still, w.train_conditions[0], w.train_conditions[1]], demo.U)
+    X = traj.X[:, 0]
+    onset, end = 50, 60
+    np.testing.assert_array_equal(X[1, :onset + 1], X[0, :onset + 1])  # nothing before the push acts
+    assert not np.array_equal(X[1, onset + 2], X[0, onset + 2])
+    dv = X[1:, end, w.x_vel] - X[0, end, w.x_vel]
+    assert dv[0] > 0.3  # 300 N for 0.1 s on the walker's 3.5 kg torso: forward
+    p2 = w.train_conditions[1].push.onset
+    assert X[2, p2 + 10, w.x_vel] - X[0, p2 + 10, w.x_vel] < -0.3  # the other push: backward
+    # a restart from the recorded state at step `end` (branch rollouts) replays the rest exactly:
+    # the push is applied by time, not carried in the saved state
+    start = traj.physics[:, :, end]
+    branch = LockstepSampler().sample(w, lambda t, x, n: np.broadcast_to(demo.U[t], x.shape[:2] + (w.dU,)),
+                                      [still] + list(w.train_conditions), 1, None, start=start, start_t=end,
+                                      noise=np.zeros((3, 1, w.T - end, w.dU)))
+    np.testing.assert_allclose(branch.X[:, 0], X[:, end:], atol=1e-12)
+
+
+def test_the_planner_sees_the_push_as_the_sampler_does():
+    from policysearch import ilqr
+
+    w = tasks.make("walker", PUSHES)
+    demo = tasks.make("walker").demo()
+    cond = w.train_conditions[0]
+    plant = ilqr.Plant(w, cond, ilqr.Config(threads=1))
+    ref = plant.rollout(demo.U[:w.T])
+    np.testing.assert_allclose(ref.X, _open_loop(w, [cond], demo.U).X[0, 0], atol=1e-12)
+    # the chained derivatives at a pushed step predict a perturbed rollout
+    A, B, G = plant.linearize(ref)
+    du = 1e-5 * np.ones(w.dU)
+    U2 = demo.U[:w.T].copy()
+    U2[52] += du
+    new = plant.rollout(U2)
+    pred = B[52] @ du
+    np.testing.assert_allclose(plant.diff(new.states[53], ref.states[53]), pred, atol=2e-3 * np.abs(pred).max())

@@ -285,6 +285,7 @@ class ILQRConfig:
     fd_eps: float = 1e-6  # finite-difference step of the derivatives
     centred: bool = True  # central differences in mjd_transitionFD (False: forward, half the cost)
     limits: Literal["none", "squash"] = "none"  # control limits: none, or u = mid + half tanh(v) within ctrlrange
+    squash_penalty: float = 0.0  # limits="squash": + this x |v|^2 per step (keeps tanh(v) out of saturation)
     threads: int = 0  # threads computing the derivatives, split over time steps (0: every core)
 
     def __post_init__(self):
@@ -298,6 +299,7 @@ class ILQRConfig:
             ("min_ratio", 0 <= self.min_ratio < 1, "in [0, 1)"),
             ("tol", self.tol >= 0, ">= 0"),
             ("fd_eps", self.fd_eps > 0, "> 0"),
+            ("squash_penalty", self.squash_penalty >= 0, ">= 0"),
             ("threads", self.threads >= 0, ">= 0"),
         ])
         _choice(self.section, self, "limits", ("none", "squash"))

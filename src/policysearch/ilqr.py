@@ -17,7 +17,9 @@ Control limits (`limits="squash"`): the planner's variable is v and the motor ge
 u = mid + half tanh(v) inside the actuators' ctrlrange, so every plan and every line-search
 rollout respects the limits without clipping; B and the cost's u-derivatives are chained
 through du/dv (Gauss-Newton again: l_vv = J l_uu J, the tanh's curvature times l_u is left
-out, which keeps l_vv positive semi-definite). Without limits v = u.
+out, which keeps l_vv positive semi-definite); `squash_penalty` w adds w |v|^2 per step to the
+cost, so that a plan does not drift deep into saturation, where du/dv vanishes. Without
+limits v = u.
 
 Backward pass: `lqr.backward` on the deviations (ds, dv) with Levenberg-Marquardt
 regularization of the control Hessian, Q~_uu = Q_uu + mu I, giving dv = k + K ds. The
@@ -177,9 +179,14 @@ class Plant:
 
     # ----- rollouts
 
-    def step_costs(self, X: np.ndarray, U: np.ndarray, t0: int = 0) -> np.ndarray:
-        return np.asarray(costs.evaluate(self.task.cost, jnp.asarray(X[None]), jnp.asarray(U[None]), self.goal,
-                                         t0))[0]
+    def step_costs(self, X: np.ndarray, V: np.ndarray, t0: int = 0) -> np.ndarray:
+        """The planner's per-step cost [T] of states X [T, dX] and variable V [T, dU]: the
+        task's cost of (x, u(v)), plus the squash penalty."""
+        U = self.actions(V)[0]
+        c = np.asarray(costs.evaluate(self.task.cost, jnp.asarray(X[None]), jnp.asarray(U[None]), self.goal, t0))[0]
+        if self.squashed and self.config.squash_penalty:
+            c = c + self.config.squash_penalty * np.sum(V**2, axis=1)
+        return c
 
     def rollout(self, V: np.ndarray, ref: Trajectory | None = None, gains: Gains | None = None,
                 alpha: float = 1.0, policy=None, start: np.ndarray | None = None, t0: int = 0) -> Trajectory:
@@ -208,23 +215,24 @@ class Plant:
                 Vs[t] = ref.V[t] + alpha * gains.k[t] + gains.K[t] @ self.diff(states[t], ref.states[t])
             else:
                 Vs[t] = V[t]
+            task.apply_push(m, d, self.condition, t0 + t)
             d.ctrl[:] = self.actions(Vs[t])[0]
             mujoco.mj_step(m, d, nstep=task.frame_skip)
             mujoco.mj_forward(m, d)
-        U = self.actions(Vs)[0]
-        c = self.step_costs(X, U, t0) if not diverged else np.full(T, np.inf)
-        return Trajectory(X, U, Vs, states, c, diverged)
+        c = self.step_costs(X, Vs, t0) if not diverged else np.full(T, np.inf)
+        return Trajectory(X, self.actions(Vs)[0], Vs, states, c, diverged)
 
     # ----- derivatives
 
-    def linearize(self, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def linearize(self, traj: Trajectory, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A [T, nS, nS], B [T, nS, dU] of one control step in (s, u) and G [T, dX, nS] = dx/ds,
-        at every step of the trajectory; the time steps are split over the plant's threads."""
+        at every step of the trajectory (whose first step is the episode's step t0: a push
+        acts by time); the time steps are split over the plant's threads."""
         T = traj.U.shape[0]
         nS, dU, dX = self.nS, traj.U.shape[1], self.task.dX
         A, B, G = np.zeros((T, nS, nS)), np.zeros((T, nS, dU)), np.zeros((T, dX, nS))
         chunks = [c for c in np.array_split(np.arange(T), self.threads) if c.size]
-        work = partial(self._linearize_steps, traj, A, B, G)
+        work = partial(self._linearize_steps, traj, t0, A, B, G)
         if self._pool is None or len(chunks) == 1:
             for i, c in enumerate(chunks):
                 work(self._datas[i], c)
@@ -232,13 +240,14 @@ class Plant:
             list(self._pool.map(work, self._datas[: len(chunks)], chunks))
         return A, B, G
 
-    def _linearize_steps(self, traj, A, B, G, d: mujoco.MjData, steps: np.ndarray) -> None:
+    def _linearize_steps(self, traj, t0, A, B, G, d: mujoco.MjData, steps: np.ndarray) -> None:
         m, cfg = self.model, self.config
         nS, dU = self.nS, traj.U.shape[1]
         Aj, Bj = np.zeros((nS, nS)), np.zeros((nS, dU))
         for t in steps:
             G[t] = self._state_jacobian(d, traj.states[t])
             self.set(traj.states[t], d)
+            self.task.apply_push(m, d, self.condition, t0 + t)
             At, Bt = np.eye(nS), np.zeros((nS, dU))
             d.ctrl[:] = traj.U[t]
             for _ in range(self.task.frame_skip):
@@ -282,8 +291,11 @@ def cost_expansion(plant: Plant, traj: Trajectory, G: np.ndarray, t0: int = 0):
     lxx, lux, luu = C[:, :dX, :dX], C[:, dX:, :dX], C[:, dX:, dX:]
     Gt = np.swapaxes(G, 1, 2)
     J = plant.actions(traj.V)[1]  # [T, dU] du/dv
-    return (np.einsum("tsx,tx->ts", Gt, lx), J * lu, Gt @ lxx @ G, J[:, :, None] * (lux @ G),
-            J[:, :, None] * luu * J[:, None, :])
+    lv, lvv = J * lu, J[:, :, None] * luu * J[:, None, :]
+    w = plant.config.squash_penalty if plant.squashed else 0.0
+    if w:
+        lv, lvv = lv + 2 * w * traj.V, lvv + 2 * w * np.eye(J.shape[1])
+    return np.einsum("tsx,tx->ts", Gt, lx), lv, Gt @ lxx @ G, J[:, :, None] * (lux @ G), lvv
 
 
 @jax.jit
@@ -345,7 +357,7 @@ def iterate(plant: Plant, traj: Trajectory, schedule: Schedule, start: np.ndarra
     T = traj.U.shape[0]
     if traj.diverged:
         return Step(traj, None, None, schedule, np.nan, "diverged", 0)
-    A, B_u, G = plant.linearize(traj)
+    A, B_u, G = plant.linearize(traj, t0)
     B = B_u * plant.actions(traj.V)[1][:, None, :]  # in v
     ls, lv, lss, lvs, lvv = cost_expansion(plant, traj, G, t0)
     J = float(np.sum(traj.cost))
@@ -409,8 +421,9 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
     "world") from the condition's initial state: a window of `horizon` control steps is
     optimized from the world's state (warm-started from the last plan, shifted), its first
     `commit` actions are executed, and so on until `steps` are executed. The cost's time
-    index is the world's step. The regularization carries from window to window.
-    first_iterations: the first window's iterations (default 3x)."""
+    index is the world's step. The regularization carries from window to window (reset to
+    mu_init after a window that ended without descent). first_iterations: the first
+    window's iterations (default 3x). log(w, result) is called after each window."""
     if not (1 <= commit <= horizon):
         raise ValueError(f"mpc: commit={commit} must be in [1, horizon={horizon}]")
     dU = plant.model.nu
@@ -424,10 +437,11 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
         res = optimize(plant, V, its, schedule, start=world, t0=w)
         if res.reason == "diverged":  # the warm start blew up: start the window from rest
             res = optimize(plant, np.zeros_like(V), its, schedule, start=world, t0=w)
-        schedule = Schedule(min(res.schedule.mu, 1.0) if res.schedule.mu > 0 else 0.0, 1.0)
+        # the regularization carries over, unless this window ended beyond mu_max
+        schedule = res.schedule if res.reason not in ("no_descent", "diverged") else Schedule(plant.config.mu_init)
         n = min(commit, steps - w)
         X[w:w + n], U[w:w + n], S[w:w + n] = res.traj.X[:n], res.traj.U[:n], res.traj.states[:n]
-        world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1])
+        world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1], w + n - 1)
         window_costs.append(float(np.sum(res.traj.cost)))
         reasons.append(res.reason)
         V = np.concatenate([res.traj.V[n:], np.repeat(res.traj.V[-1:], n, axis=0)])
@@ -436,9 +450,10 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
     return MPCResult(X, U, S, np.asarray(window_costs), reasons)
 
 
-def _advance(plant: Plant, s: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The MuJoCo state one control step after state s under action u."""
+def _advance(plant: Plant, s: np.ndarray, u: np.ndarray, t: int) -> np.ndarray:
+    """The MuJoCo state one control step after state s (at step t) under action u."""
     d = plant.set(s)
+    plant.task.apply_push(plant.model, d, plant.condition, t)
     d.ctrl[:] = u
     mujoco.mj_step(plant.model, d, nstep=plant.task.frame_skip)
     mujoco.mj_forward(plant.model, d)

@@ -45,6 +45,8 @@ arrays in `Trajectories`.
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import operator
 from concurrent.futures import ThreadPoolExecutor
@@ -318,9 +320,13 @@ class LockstepSampler:
                 x[i] = task.state(Physics.of(datas[i]), c)
             return x
 
-        def step(job_u):
-            (model, d), u, live = job_u
+        pushed = [getattr(c, "push", None) is not None for c in conditions]
+
+        def step(job_u, t):
+            (idx, (model, d)), u, live = job_u
             if live:
+                if pushed[idx // n]:
+                    task.apply_push(model, d, conditions[idx // n], t)
                 d.ctrl[:] = u
                 mujoco.mj_step(model, d, nstep=task.frame_skip)
                 mujoco.mj_forward(model, d)  # sensors and sites at the new state
@@ -380,7 +386,8 @@ class LockstepSampler:
                         i, j = divmod(idx, n)
                         obs[i, j], rewards[i, j, k], done[i, j] = res
             else:
-                self._map(step, zip(jobs, U[:, :, k].reshape(M * n, dU), live))
+                work = zip(enumerate(jobs), U[:, :, k].reshape(M * n, dU), live)
+                self._map(functools.partial(step, t=start_t + k), work)
             total = sum(map(_NUMBER, every_warning))  # counters only grow: a change means a new warning
             if total != seen:
                 seen = total

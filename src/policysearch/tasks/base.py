@@ -42,13 +42,27 @@ jnp = lazy("jax.numpy")
 
 
 @dataclasses.dataclass(frozen=True)
+class Push:
+    """A constant force on one body over a window of control steps (push recovery)."""
+
+    body: str  # the body pushed (MJCF name)
+    force: tuple[float, float, float]  # N, world frame, through the body's center of mass
+    onset: int  # first control step of the push
+    steps: int  # control steps it lasts (>= 1)
+
+    def active(self, t: int) -> bool:
+        return self.onset <= t < self.onset + self.steps
+
+
+@dataclasses.dataclass(frozen=True)
 class Condition:
-    """One initial state and goal of a task."""
+    """One initial state and goal of a task, and optionally a push during the episode."""
 
     name: str
     qpos: tuple[float, ...]
     qvel: tuple[float, ...]
     goal: tuple[float, ...] = ()  # task-specific, e.g. a target position
+    push: Push | None = None  # applied by every rollout (`Task.apply_push`)
 
 
 class Physics(NamedTuple):
@@ -276,6 +290,16 @@ class Task(abc.ABC):
 
     def apply_goal(self, model: mujoco.MjModel, data: mujoco.MjData, condition: Condition) -> None:
         """Shows the condition's goal in the scene (e.g. moves a mocap target)."""
+
+    def apply_push(self, model: mujoco.MjModel, data: mujoco.MjData, condition: Condition, t: int) -> None:
+        """Sets the condition's push for control step t (data.xfrc_applied of the pushed body:
+        the force while the push lasts, zero otherwise). Every rollout calls it before each
+        control step of a condition that has a push: the samplers, the planner, renders."""
+        push = getattr(condition, "push", None)
+        if push is None:
+            return
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, push.body)
+        data.xfrc_applied[body, :3] = push.force if push.active(t) else 0.0
 
     @abc.abstractmethod
     def state(self, phys: Physics, condition: Condition) -> np.ndarray:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from functools import cached_property
 from importlib import resources
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
@@ -49,7 +50,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, ModelError, Task, check_ranges, load_model
+from policysearch.tasks.base import Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
@@ -126,12 +127,57 @@ class WalkerConfig:
     init_noise: float = 5e-3  # half-width of the initial qpos/qvel perturbation (Gymnasium's)
     train: int = 2  # training conditions (the first is the unperturbed pose)
     test: int = 2  # test conditions
+    # Push recovery (paper 2): with pushes given, each push is one condition from the standing
+    # pose (and `train`/`test` are not used for that split): a horizontal force on the torso.
+    train_push_force: tuple[float, ...] = ()  # N, + forward, - backward; one training condition each
+    train_push_onset: tuple[float, ...] = ()  # s from the start, one per train_push_force
+    test_push_force: tuple[float, ...] = ()  # N, the test conditions' pushes
+    test_push_onset: tuple[float, ...] = ()  # s, one per test_push_force
+    push_duration: float = 0.1  # s every push lasts (paper 2: 100 ms); a multiple of the control step
 
     def __post_init__(self):
-        check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "init_noise"))
+        check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "init_noise"),
+                     positive=("push_duration",))
+        for split in ("train", "test"):
+            force, onset = getattr(self, f"{split}_push_force"), getattr(self, f"{split}_push_onset")
+            if len(force) != len(onset):
+                raise TaskOptionError(f"task options {split}_push_force and {split}_push_onset need one value "
+                                      f"per push; got {len(force)} and {len(onset)}")
 
 
 # ----------------------------------------------------------------------------- shared parts
+
+
+def push_conditions(task, home: Condition, split: str) -> tuple[Condition, ...] | None:
+    """The split's push conditions from the standing pose (None when the config has none).
+
+    Raises:
+      TaskOptionError: a push that does not fit the horizon or the control step.
+    """
+    c = task.config
+    forces, onsets = getattr(c, f"{split}_push_force"), getattr(c, f"{split}_push_onset")
+    if not forces:
+        return None
+    dt, horizon = task.dt, task.T * task.dt
+    steps = c.push_duration / dt
+    if abs(steps - round(steps)) > 1e-6:
+        raise TaskOptionError(f"task option push_duration={c.push_duration!r} is not a multiple of the control step "
+                              f"({dt:g} s)")
+    out = []
+    for i, (force, onset) in enumerate(zip(forces, onsets)):
+        if not math.isfinite(force) or not math.isfinite(onset):
+            raise TaskOptionError(f"task option {split}_push_force/onset push {i} ({force!r} N at {onset!r} s) is not "
+                                  "finite")
+        start = onset / dt
+        if onset < 0 or abs(start - round(start)) > 1e-6:
+            raise TaskOptionError(f"task option {split}_push_onset={onset!r} must be >= 0 and a multiple of the "
+                                  f"control step ({dt:g} s)")
+        if onset + c.push_duration > horizon + 1e-9:
+            raise TaskOptionError(f"task option {split}_push_onset={onset!r} with push_duration={c.push_duration!r} "
+                                  f"ends past the horizon ({horizon:g} s = T {task.T} x {dt:g} s)")
+        push = Push("torso", (float(force), 0.0, 0.0), int(round(start)), int(round(steps)))
+        out.append(Condition(f"{split}{i}", home.qpos, home.qvel, home.goal, push))
+    return tuple(out)
 
 
 def perturbed(condition: Condition, rng: np.random.Generator, scale: float, name: str) -> Condition:
@@ -300,6 +346,9 @@ class Walker(LeggedLocomotion):
 
     def __init__(self, config: WalkerConfig = WalkerConfig()):
         super().__init__(config)
+        home = Condition("train0", self.config.home_qpos, (0.0,) * self._model.nv)
+        self.train_conditions = push_conditions(self, home, "train") or self.train_conditions
+        self.test_conditions = push_conditions(self, home, "test") or self.test_conditions
 
     def home_qpos(self, model):
         return self.config.home_qpos
