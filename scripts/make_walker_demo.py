@@ -42,7 +42,10 @@ from policysearch.diagnostics import check_demo
 from policysearch.dynamics import LinearDynamics
 from policysearch.tasks.locomotion import DEMO_FILE, Walker, model_digest
 
-PLANNER = ILQRConfig(mu_init=1e-3, fd_eps=1e-6, centred=False, limits="squash", squash_penalty=1e-3)
+# mu_max 1e3: a window's optimization gives up once mu passes 1e3 and the gait goes on with its
+# best plan. With the library's default 1e10 the windows kept regularizing harder instead, and
+# 43 of the check's 100 noisy rollouts of the stabilized gait fell; with 1e3, 1 did.
+PLANNER = ILQRConfig(mu_init=1e-3, mu_max=1e3, fd_eps=1e-6, centred=False, limits="squash", squash_penalty=1e-3)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -280,3 +280,28 @@ def test_ilqg_plans_on_pointmass_and_resumes_exactly(tmp_path):
     train(TrainConfig(task="pointmass-v0", algo="ilqg", iterations=2, seed=0, out=tmp_path / "b"))
     train(TrainConfig(task="pointmass-v0", algo="ilqg", iterations=6, seed=0, out=tmp_path / "b"))
     assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
+
+
+def test_known_dynamics_are_the_linear_models_own():
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    traj = plant.rollout(np.full((task.T, 1), 0.3))
+    dyn = ilqr.known_dynamics(plant, traj, noise=1e-6)
+    A, B = task.analytic()
+    np.testing.assert_allclose(dyn.F[:-1], np.broadcast_to(np.concatenate([A, B], 1), dyn.F[:-1].shape), atol=1e-7)
+    np.testing.assert_allclose(dyn.f[:-1], 0.0, atol=1e-8)  # linear: no offset
+    assert np.all(dyn.F[-1] == 0) and np.all(dyn.D[-1] == 0)  # the last step has no successor
+    np.testing.assert_array_equal(dyn.x0_mu, traj.X[0])
+
+
+def test_gps_known_trains_a_network_on_pointmass_and_resumes_exactly(tmp_path):
+    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "a"))
+    rows = read_metrics(tmp_path / "a" / "metrics.csv")
+    steps = [int(r["model_steps"]) for r in rows]
+    assert steps[0] > 0 and all(b > a for a, b in zip(steps, steps[1:]))  # the model's rollouts are counted
+    assert int(rows[-1]["samples"]) == 3 * 4 * 5  # and the samples apart from them
+    # the network alone, on the training starts and on starts it never saw
+    assert float(rows[-1]["policy/train_metric"]) < 0.02 and float(rows[-1]["policy/test_metric"]) < 0.02
+    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=1, seed=0, out=tmp_path / "b"))
+    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "b"))
+    assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))

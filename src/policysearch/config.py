@@ -416,6 +416,26 @@ class GPSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class GPSKnownConfig(GPSConfig):
+    """`gps-known`: guided policy search with the simulator as a known model (Levine & Koltun
+    2013, 2014; docs/maths.md sec. 4.3): each condition's initial controller (the walker's
+    demonstration) is optimized by iLQR first; then `gps`'s iterations, with the local
+    dynamics taken from MuJoCo's derivatives along each controller's mean instead of a fit."""
+
+    traj: TrajConfig = TrajConfig(prior="none")  # KL step, initial controllers (no dynamics fit: no prior)
+    planner: ILQRConfig = ILQRConfig()  # the initial trajectory optimization and the derivatives
+    plan_iterations: int = 10  # iLQR iterations from each initial controller before the first samples
+    dyn_noise: float = 1e-6  # isotropic noise of the known dynamics (the LQR's marginals need one)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check("gps_known.", self, [
+            ("plan_iterations", self.plan_iterations >= 0, ">= 0"),
+            ("dyn_noise", self.dyn_noise > 0, "> 0"),
+        ])
+
+
+@dataclasses.dataclass(frozen=True)
 class ReweightNetConfig(WeightingConfig):
     """The reweighting baselines on a neural-network policy (`algos/reweight_net.py`;
     docs/maths.md sec. 5.1), paper 3's Figure 2: each iteration rolls out the network with its

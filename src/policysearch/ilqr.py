@@ -57,7 +57,7 @@ from policysearch.tasks.base import Physics
 SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 
 __all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
-           "mpc", "squash"]
+           "feedback", "known_dynamics", "mpc", "squash"]
 
 
 class Trajectory(NamedTuple):
@@ -403,6 +403,43 @@ def optimize(plant: Plant, V: np.ndarray, iterations: int, schedule: Schedule | 
             reason = out.event
             break
     return Result(traj, gains, G, history, schedule, reason, done, steps)
+
+
+def feedback(plant: Plant, traj: Trajectory, schedule: Schedule | None = None, t0: int = 0) -> tuple[Gains, np.ndarray]:
+    """The backward pass's gains around the plan `traj` itself (not around the plan before
+    it, as an accepted step's are), with mu grown until every Q~_uu is positive definite.
+    Returns (gains, G [T, dX, nS])."""
+    config = plant.config
+    schedule = schedule or Schedule(plant.config.mu_init)
+    A, B_u, G = plant.linearize(traj, t0)
+    B = B_u * plant.actions(traj.V)[1][:, None, :]
+    terms = cost_expansion(plant, traj, G, t0)
+    while True:
+        gains = backward(A, B, *terms, schedule.mu)
+        if gains.ok or schedule.mu > config.mu_max:
+            return gains, G
+        schedule = _grow(config, schedule)
+
+
+def known_dynamics(plant: Plant, traj: Trajectory, noise: float = 1e-6, t0: int = 0) -> LinearDynamics:
+    """The model's linearization along `traj` in the task's state x, as the LQR family's
+    dynamics: x_{t+1} = F_t [x_t; u_t] + f_t with F_t = [G_{t+1} A_t G_t^+, G_{t+1} B_t] (G = dx/ds;
+    the identity for tasks whose state is MuJoCo's), f_t through the plan's own next state,
+    and a small isotropic noise D_t = noise I (the model is deterministic; the LQR's Gaussian
+    marginals need a positive covariance). NumPy arrays: F [T, dX, dX+dU], f [T, dX],
+    D [T, dX, dX], x0 [dX], x0_sigma [dX, dX]; step T-1 has no successor (zeros)."""
+    A, B, G = plant.linearize(traj, t0)
+    T, dX = traj.X.shape
+    Gp = np.linalg.pinv(G)  # [T, nS, dX]
+    F = np.zeros((T, dX, dX + traj.U.shape[1]))
+    F[:-1, :, :dX] = G[1:] @ A[:-1] @ Gp[:-1]
+    F[:-1, :, dX:] = G[1:] @ B[:-1]
+    Z = np.concatenate([traj.X, traj.U], axis=1)
+    f = np.zeros((T, dX))
+    f[:-1] = traj.X[1:] - np.einsum("txz,tz->tx", F[:-1], Z[:-1])
+    D = np.zeros((T, dX, dX))
+    D[:-1] = noise * np.eye(dX)
+    return LinearDynamics(F, f, D, traj.X[0].copy(), noise * np.eye(dX))
 
 
 class MPCResult(NamedTuple):

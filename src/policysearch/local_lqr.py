@@ -203,6 +203,7 @@ def update(
     reference: LinearGaussian | None = None,
     anchor: LinearGaussian | None = None,
     agreement: lqr.Agreement | None = None,
+    known: LinearDynamics | None = None,
 ) -> tuple[TrajState, Info]:
     """One iteration of the core for every condition (see the module docstring): `local_models`
     then `improve`, compiled together as one program.
@@ -220,20 +221,25 @@ def update(
         adaptation's "actual" (default: state.ctrl, the sampled ones).
       agreement: [M, ...] constrained GPS's policy-agreement term (the policy's linearization
         and the multipliers lambda [M, T]), added to every condition's objective (None: none).
+      known: [M, ...] the dynamics from a known model (e.g. MuJoCo's derivatives along each
+        controller's mean, `ilqr.known_dynamics`), used instead of a fit (None: fitted; with
+        them the GMM and its buffer are not touched).
 
     Returns:
       (state with the new controllers, Info).
     """
-    model = local_models(config, cost_fn, state, X, U, diverged, goal, key)
+    model = local_models(config, cost_fn, state, X, U, diverged, goal, key, known)
     reference = state.ctrl if reference is None else reference
     return improve(config, state, model, reference, anchor, agreement)
 
 
-def local_models(config: TrajConfig, cost_fn, state: TrajState, X, U, diverged, goal, key) -> LocalModel:
+def local_models(config: TrajConfig, cost_fn, state: TrajState, X, U, diverged, goal, key,
+                 known: LinearDynamics | None = None) -> LocalModel:
     """Every condition's local model (arguments as `update`'s), one after another (`lax.map`:
     traced once for any number of conditions). Traced inside `update`'s program."""
     one = functools.partial(_local_model_one, config, cost_fn)
-    return jax.lax.map(lambda a: one(*a), (state, X, U, diverged, goal, jax.random.split(key, X.shape[0])))
+    keys = jax.random.split(key, X.shape[0])
+    return jax.lax.map(lambda a: one(*a), (state, X, U, diverged, goal, keys, known))
 
 
 def improve(config: TrajConfig, state: TrajState, model: LocalModel, reference: LinearGaussian,
@@ -245,7 +251,8 @@ def improve(config: TrajConfig, state: TrajState, model: LocalModel, reference: 
     return jax.lax.map(lambda a: one(*a), (state, model, reference, anchor, agreement))
 
 
-def _local_model_one(config: TrajConfig, cost_fn, s: TrajState, X, U, diverged, goal, key) -> LocalModel:
+def _local_model_one(config: TrajConfig, cost_fn, s: TrajState, X, U, diverged, goal, key,
+                     known: LinearDynamics | None = None) -> LocalModel:
     """One condition's local model: every argument without the leading M axis."""
     N = X.shape[0]
     sample_cost = costs.evaluate(cost_fn, X, U, goal).sum(-1)  # [N]
@@ -253,13 +260,16 @@ def _local_model_one(config: TrajConfig, cost_fn, s: TrajState, X, U, diverged, 
     # A diverged condition's samples are never used; zeros keep its (discarded) fits finite.
     X = jnp.where(bad_samples, 0.0, X)
     U = jnp.where(bad_samples, 0.0, U)
-    bX, bU = _push(s.buf_X, X), _push(s.buf_U, U)
-    count = jnp.minimum(s.buf_count + N, config.buffer_size)
-    if config.prior == "gmm":
-        prior, mix, K = _gmm_prior(config, key, bX, bU, count, X, U, s.gmm, s.gmm_k)
+    if known is not None:  # a known model: nothing to fit
+        bX, bU, count, mix, K, dyn = s.buf_X, s.buf_U, s.buf_count, s.gmm, s.gmm_k, known
     else:
-        prior, mix, K = None, s.gmm, s.gmm_k
-    dyn = fit_dynamics(X, U, prior, config.dynamics_reg)
+        bX, bU = _push(s.buf_X, X), _push(s.buf_U, U)
+        count = jnp.minimum(s.buf_count + N, config.buffer_size)
+        if config.prior == "gmm":
+            prior, mix, K = _gmm_prior(config, key, bX, bU, count, X, U, s.gmm, s.gmm_k)
+        else:
+            prior, mix, K = None, s.gmm, s.gmm_k
+        dyn = fit_dynamics(X, U, prior, config.dynamics_reg)
     cost = costs.expand(cost_fn, X, U, goal)
     return LocalModel(dyn, cost, bX, bU, count, mix, jnp.asarray(K, s.gmm_k.dtype), sample_cost, bad_samples)
 

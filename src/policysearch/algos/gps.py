@@ -88,8 +88,9 @@ def raise_multipliers(lam: jax.Array, kl: jax.Array, use: jax.Array, nu: float, 
     return jnp.where(use[:, None], jnp.minimum(lam + nu * kl, max_lambda), lam)
 
 
-def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
+def step(config: Config, task, state: State, traj: Trajectories, known=None) -> tuple[State, dict]:
     """One iteration of Algorithm 1 from rollouts of the controllers. Returns (state, metrics).
+    known: [M, ...] dynamics from a known model instead of the fitted ones (`gps-known`).
 
     Raises Error when a condition has no positive-definite update and traj.no_pd is "stop",
     and ValueError when the state, the trajectories and the task do not match.
@@ -106,7 +107,8 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     t1 = time.perf_counter()
     lin = guided.linearize_all(config.policy, params, observe, X)
     ts, info = local_lqr.update(config.traj, task.cost, state.traj, traj.X, traj.U, traj.diverged,
-                                task.condition_goals(conds), k_traj, agreement=lqr.Agreement(lin, state.lam))
+                                task.condition_goals(conds), k_traj, agreement=lqr.Agreement(lin, state.lam),
+                                known=known)
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
     fit = guided.fit_policy(config.policy, observe, params, opt_state, ts.ctrl, X, ok, k_fit, state.lam,
