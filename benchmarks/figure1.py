@@ -76,11 +76,14 @@ def claims(spec, results) -> list[str]:
                      ", ".join(f"{label} {min(_best(spec, results, 'peg3d', label), default=float('nan')):.3f}"
                                for label in baselines),
                      "holds" if not inserted else f"does not hold ({', '.join(inserted)})"))
-        ours, ilqg = _finals(results, "peg3d", OURS), _finals(results, "peg3d", "ilqg")
-        if ours and ilqg:
-            a, b = float(np.median(ours)), float(np.median(ilqg))
-            rows.append(("peg3d: lqr beats iLQG with the known model (final distance, median over seeds)",
-                         f"{OURS} {a:.3f}, ilqg {b:.3f}", "holds" if a < b else "does not hold"))
+        # against the strongest planner variant (the SPEC may hold several regularizations)
+        ours = _finals(results, "peg3d", OURS)
+        planners = {v.label: float(np.median(f)) for v in spec.variants if v.iterations is not None
+                    and (f := _finals(results, "peg3d", v.label))}
+        if ours and planners:
+            a, (label, b) = float(np.median(ours)), min(planners.items(), key=lambda kv: kv[1])
+            rows.append(("peg3d: lqr beats iLQG with the known model (final distance, median over seeds; the best "
+                         "iLQG variant)", f"{OURS} {a:.3f}, {label} {b:.3f}", "holds" if a < b else "does not hold"))
     if "swimmer" in spec.tasks:
         best = {label: _best(spec, results, "swimmer", label) for label in baselines if "cem" in label or "rwr" in label}
         rows.append(("swimmer: the model-free methods cannot initiate forward motion (sec. 5.1); with networks "

@@ -39,7 +39,8 @@ def _simulate(A, B, x0, policy):
     return x, u
 
 
-def test_backward_pass_solves_a_linear_quadratic_problem_exactly():
+@pytest.mark.parametrize("regularize", ["control", "state"])
+def test_backward_pass_solves_a_linear_quadratic_problem_exactly(regularize):
     rng = np.random.default_rng(0)
     A, B, Q, R, q, r = _lq_problem(rng)
     T, nS, dU = B.shape
@@ -48,7 +49,7 @@ def test_backward_pass_solves_a_linear_quadratic_problem_exactly():
     xn, un = _simulate(A, B, x0, lambda t, x: np.zeros(dU))
     ls = np.einsum("tij,tj->ti", Q, xn) + q
     lu = r.copy()
-    g = ilqr.backward(A, B, ls, lu, Q, np.zeros((T, dU, nS)), R, mu=0.0)
+    g = ilqr.backward(A, B, ls, lu, Q, np.zeros((T, dU, nS)), R, mu=0.0, regularize=regularize)
     assert g.ok
     xg, ug = _simulate(A, B, x0, lambda t, x: un[t] + g.k[t] + g.K[t] @ (x - xn[t]))
     # The exact optimum: the cost is quadratic in the stacked actions, x = Phi x0 + Gamma u.
@@ -69,11 +70,12 @@ def test_backward_pass_solves_a_linear_quadratic_problem_exactly():
     np.testing.assert_allclose(change, g.dV[0] + g.dV[1], rtol=1e-9)
 
 
-def test_backward_pass_reports_an_indefinite_problem():
+@pytest.mark.parametrize("regularize", ["control", "state"])
+def test_backward_pass_reports_an_indefinite_problem(regularize):
     rng = np.random.default_rng(1)
     A, B, Q, R, q, r = _lq_problem(rng)
     T, nS, dU = B.shape
-    g = ilqr.backward(A, B, q, r, Q, np.zeros((T, dU, nS)), -R, mu=0.0)
+    g = ilqr.backward(A, B, q, r, Q, np.zeros((T, dU, nS)), -R, mu=0.0, regularize=regularize)
     assert not g.ok
 
 

@@ -275,7 +275,8 @@ class ILQRConfig:
 
     section: ClassVar[str] = "ilqr."
 
-    mu_init: float = 1.0  # Levenberg-Marquardt regularization mu of Q_uu (+ mu I) at the start
+    regularize: Literal["control", "state"] = "control"  # mu I on Q_uu (Levenberg-Marquardt) or on V_ss (Tassa et al.)
+    mu_init: float = 1.0  # the regularization mu at the start
     mu_min: float = 1e-6  # below it mu is set to 0
     mu_max: float = 1e10  # beyond it no step decreases the cost: the planner stops, keeping its best plan
     mu_factor: float = 1.6  # the schedule's base factor (Tassa et al.: 1.6)
@@ -303,6 +304,7 @@ class ILQRConfig:
             ("threads", self.threads >= 0, ">= 0"),
         ])
         _choice(self.section, self, "limits", ("none", "squash"))
+        _choice(self.section, self, "regularize", ("control", "state"))
 
 
 @dataclasses.dataclass(frozen=True)

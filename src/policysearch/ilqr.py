@@ -22,7 +22,9 @@ cost, so that a plan does not drift deep into saturation, where du/dv vanishes. 
 limits v = u.
 
 Backward pass: `lqr.backward` on the deviations (ds, dv) with Levenberg-Marquardt
-regularization of the control Hessian, Q~_uu = Q_uu + mu I, giving dv = k + K ds. The
+regularization of the control Hessian, Q~_uu = Q_uu + mu I, giving dv = k + K ds
+(`regularize="control"`); or Tassa et al.'s state regularization, mu I on V_ss with V updated
+from the unregularized Q (`regularize="state"`, their eq. 10-11). The
 predicted change of a step alpha is alpha dV_1 + alpha^2 dV_2 with dV_1 = sum k^T Q_u,
 dV_2 = sum 1/2 k^T Q_uu k (unregularized Q). A forward pass v = v_hat + alpha k + K (s - s_hat)
 over alpha = 1, 1/2, ... accepts the first rollout whose cost falls by more than 0 and by at
@@ -314,15 +316,53 @@ def _lm_backward(A, B, ls, lu, lss, lus, luu, mu):
     return bw.K, bw.k, dV, bw.fail_t
 
 
-def backward(A, B, ls, lu, lss, lus, luu, mu: float) -> Gains:
-    """The Levenberg-Marquardt backward pass (module docstring) over T steps, by
-    `lqr.backward` on the deviations; the last step has no successor. Shapes as in
-    `cost_expansion`, A [T, nS, nS], B [T, nS, dU] (in v). ok=False when a regularized
-    Q_uu is not positive definite."""
+def backward(A, B, ls, lu, lss, lus, luu, mu: float, regularize: str = "control") -> Gains:
+    """The regularized backward pass (module docstring) over T steps; the last step has no
+    successor. Shapes as in `cost_expansion`, A [T, nS, nS], B [T, nS, dU] (in v).
+    regularize="control": Levenberg-Marquardt on Q_uu, by `lqr.backward` on the deviations;
+    "state": mu on V_ss (`_state_backward`). ok=False when a regularized Q_uu is not positive
+    definite."""
+    if regularize == "state":
+        return _state_backward(A, B, ls, lu, lss, lus, luu, mu)
     K, k, dV, fail_t = _lm_backward(*(jnp.asarray(a) for a in (A, B, ls, lu, lss, lus, luu)), mu)
     K, k, dV = np.asarray(K), np.asarray(k), np.asarray(dV)
     ok = int(fail_t) < 0 and bool(np.all(np.isfinite(K)) and np.all(np.isfinite(k)))
     return Gains(k, K, dV, ok)
+
+
+def _state_backward(A, B, ls, lu, lss, lus, luu, mu: float) -> Gains:
+    """Tassa et al. 2012's state regularization (their eq. 10-11): mu I added to V_ss in the
+    gains, Q~_uu = l_uu + B^T (V_ss + mu I) B, Q~_us = l_us + B^T (V_ss + mu I) A, and the
+    value function updated from the unregularized Q. The penalty acts through B, so it is
+    strongest where the controls move the state most (and where finite differences across a
+    constraint's activation give spuriously large derivatives)."""
+    T, nS, dU = B.shape
+    k, K = np.zeros((T, dU)), np.zeros((T, dU, nS))
+    Vs, Vss = np.zeros(nS), np.zeros((nS, nS))
+    dV = np.zeros(2)
+    for t in range(T - 1, -1, -1):
+        if t == T - 1:
+            Qs, Qu, Qss, Qus, Quu = ls[t], lu[t], lss[t], lus[t], luu[t]
+            Qus_reg, Quu_reg = Qus, Quu
+        else:
+            Qs = ls[t] + A[t].T @ Vs
+            Qu = lu[t] + B[t].T @ Vs
+            Qss = lss[t] + A[t].T @ Vss @ A[t]
+            Qus = lus[t] + B[t].T @ Vss @ A[t]
+            Quu = luu[t] + B[t].T @ Vss @ B[t]
+            Qus_reg = Qus + mu * B[t].T @ A[t]
+            Quu_reg = Quu + mu * B[t].T @ B[t]
+        try:
+            L = np.linalg.cholesky(0.5 * (Quu_reg + Quu_reg.T))
+        except np.linalg.LinAlgError:
+            return Gains(k, K, dV, False)
+        k[t] = -np.linalg.solve(L.T, np.linalg.solve(L, Qu))
+        K[t] = -np.linalg.solve(L.T, np.linalg.solve(L, Qus_reg))
+        dV += np.array([k[t] @ Qu, 0.5 * k[t] @ Quu @ k[t]])
+        Vs = Qs + K[t].T @ Quu @ k[t] + K[t].T @ Qu + Qus.T @ k[t]
+        Vss = Qss + K[t].T @ Quu @ K[t] + K[t].T @ Qus + Qus.T @ K[t]
+        Vss = 0.5 * (Vss + Vss.T)
+    return Gains(k, K, dV, bool(np.all(np.isfinite(k)) and np.all(np.isfinite(K))))
 
 
 def _grow(config: Config, s: Schedule) -> Schedule:
@@ -363,7 +403,7 @@ def iterate(plant: Plant, traj: Trajectory, schedule: Schedule, start: np.ndarra
     J = float(np.sum(traj.cost))
     steps = 0
     while True:
-        gains = backward(A, B, ls, lv, lss, lvs, lvv, schedule.mu)
+        gains = backward(A, B, ls, lv, lss, lvs, lvv, schedule.mu, config.regularize)
         if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
             return Step(traj, None, G, schedule, np.nan, "converged", steps)
         if gains.ok:
@@ -415,7 +455,7 @@ def feedback(plant: Plant, traj: Trajectory, schedule: Schedule | None = None, t
     B = B_u * plant.actions(traj.V)[1][:, None, :]
     terms = cost_expansion(plant, traj, G, t0)
     while True:
-        gains = backward(A, B, *terms, schedule.mu)
+        gains = backward(A, B, *terms, schedule.mu, config.regularize)
         if gains.ok or schedule.mu > config.mu_max:
             return gains, G
         schedule = _grow(config, schedule)
