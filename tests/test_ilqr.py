@@ -307,3 +307,17 @@ def test_gps_known_trains_a_network_on_pointmass_and_resumes_exactly(tmp_path):
     train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=1, seed=0, out=tmp_path / "b"))
     train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "b"))
     assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
+
+
+@pytest.mark.parametrize("name", ["humanoid-run-v0", "walker-v0"])
+def test_the_state_jacobian_shortcut_matches_differentiating_the_tasks_state(name, monkeypatch):
+    task = tasks.make(name, ["T=5"])
+    assert task.state_is_qpos_qvel
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    rng = np.random.default_rng(3)
+    traj = plant.rollout(0.1 * rng.normal(size=(task.T, task.dU)))
+    d = mujoco.MjData(plant.model)
+    fast = plant._state_jacobian(d, traj.states[3])
+    monkeypatch.setattr(type(task), "state_is_qpos_qvel", False)  # the generic path: differences of task.state
+    slow = plant._state_jacobian(d, traj.states[3])
+    np.testing.assert_allclose(fast, slow, atol=1e-7)

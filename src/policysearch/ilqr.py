@@ -259,9 +259,24 @@ class Plant:
             A[t], B[t] = At, Bt
 
     def _state_jacobian(self, d: mujoco.MjData, s: np.ndarray) -> np.ndarray:
-        """dx/ds [dX, nS] at MuJoCo state s by central differences in the tangent space."""
+        """dx/ds [dX, nS] at MuJoCo state s by central differences in the tangent space (of
+        `task.state`; for a task whose state is MuJoCo's [qpos; qvel], of mj_integratePos alone)."""
         m, eps = self.model, self.config.fd_eps
         qpos = slice(1, 1 + m.nq)
+        if getattr(self.task, "state_is_qpos_qvel", False):
+            J = np.zeros((m.nq + m.nv, self.nS))
+            q0 = s[qpos]
+            for i in range(m.nv):
+                cols = []
+                for sign in (1.0, -1.0):
+                    dq = np.zeros(m.nv)
+                    dq[i] = sign * eps
+                    q = q0.copy()
+                    mujoco.mj_integratePos(m, q, dq, 1.0)
+                    cols.append(q)
+                J[:m.nq, i] = (cols[0] - cols[1]) / (2 * eps)
+            J[m.nq:, m.nv:2 * m.nv] = np.eye(m.nv)
+            return J
         J = np.zeros((self.task.dX, self.nS))
         for i in range(self.nS):
             xs = []

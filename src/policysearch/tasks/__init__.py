@@ -52,6 +52,7 @@ _BUILTIN: dict[str, str] = {
     "swimmer-v0": "policysearch.tasks.locomotion:Swimmer",
     "hopper-v0": "policysearch.tasks.locomotion:Hopper",
     "walker-v0": "policysearch.tasks.locomotion:Walker",
+    "humanoid-run-v0": "policysearch.tasks.humanoid:HumanoidRun",
 }
 _REGISTRY: dict[str, str | type] = {}  # ids added by register(): "module:Class", "/abs/file.py:Class" or a class
 

@@ -360,6 +360,8 @@ class Task(abc.ABC):
 
     # ----- limits -----
     max_abs_state: ClassVar[float] = 1e3  # a rollout whose |x| exceeds this has diverged
+    # True when `state` is exactly [qpos; qvel] (lets the planner skip differentiating `state`)
+    state_is_qpos_qvel: ClassVar[bool] = False
 
     def describe(self) -> dict:
         """A one-row summary for `policysearch tasks`."""

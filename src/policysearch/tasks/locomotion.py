@@ -156,15 +156,19 @@ def push_conditions(task, home: Condition, split: str) -> tuple[Condition, ...] 
     """
     c = task.config
     forces, onsets = getattr(c, f"{split}_push_force"), getattr(c, f"{split}_push_onset")
+    angles = getattr(c, f"{split}_push_angle", ()) or (0.0,) * len(forces)  # degrees from +x, horizontal
     if not forces:
         return None
+    if len(angles) != len(forces):
+        raise TaskOptionError(f"task option {split}_push_angle needs one value per push ({len(forces)}); "
+                              f"got {len(angles)}")
     dt, horizon = task.dt, task.T * task.dt
     steps = c.push_duration / dt
     if abs(steps - round(steps)) > 1e-6:
         raise TaskOptionError(f"task option push_duration={c.push_duration!r} is not a multiple of the control step "
                               f"({dt:g} s)")
     out = []
-    for i, (force, onset) in enumerate(zip(forces, onsets)):
+    for i, (force, onset, angle) in enumerate(zip(forces, onsets, angles)):
         if not math.isfinite(force) or not math.isfinite(onset):
             raise TaskOptionError(f"task option {split}_push_force/onset push {i} ({force!r} N at {onset!r} s) is not "
                                   "finite")
@@ -175,7 +179,9 @@ def push_conditions(task, home: Condition, split: str) -> tuple[Condition, ...] 
         if onset + c.push_duration > horizon + 1e-9:
             raise TaskOptionError(f"task option {split}_push_onset={onset!r} with push_duration={c.push_duration!r} "
                                   f"ends past the horizon ({horizon:g} s = T {task.T} x {dt:g} s)")
-        push = Push("torso", (float(force), 0.0, 0.0), int(round(start)), int(round(steps)))
+        a = math.radians(angle)
+        push = Push("torso", (float(force) * math.cos(a), float(force) * math.sin(a), 0.0), int(round(start)),
+                    int(round(steps)))
         out.append(Condition(f"{split}{i}", home.qpos, home.qvel, home.goal, push))
     return tuple(out)
 
@@ -198,6 +204,7 @@ class PlanarLocomotion(Task):
     hidden_root: ClassVar[int] = 1  # leading qpos entries left out of the observation
     metric_lower_is_better = False
     camera = "track"
+    state_is_qpos_qvel = True
 
     def __init__(self, config):
         self.config = config

@@ -45,6 +45,7 @@ class PointMass(Task):
     version = 0
     metric_name = "final distance to the origin"
     camera = "top"
+    state_is_qpos_qvel = True
 
     def __init__(self, config: PointMassConfig = PointMassConfig()):
         self.config = config

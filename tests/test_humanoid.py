@@ -1,0 +1,65 @@
+"""humanoid-run: the model, per-condition terrain, the cost's terms, the metric, pushes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from policysearch import tasks
+from policysearch.sampler import LockstepSampler
+
+
+@pytest.fixture(scope="module")
+def task():
+    return tasks.make("humanoid-run", ["T=40"])
+
+
+def test_dimensions_and_observation(task):
+    assert (task.dX, task.dO, task.dU) == (47, 45, 17)
+    assert task.dt == pytest.approx(0.015)
+    assert list(task.obs_idx[:2]) == [2, 3]  # the root's x and y are hidden
+    assert task.state_labels[task.x_vel] == "qd_root_vx"
+
+
+def test_each_condition_has_its_own_terrain_flat_at_the_start(task):
+    conds = task.train_conditions + task.test_conditions
+    fields = [task.model(c).hfield_data.copy() for c in conds]
+    assert all(0 <= f.min() and f.max() <= task.config.terrain_height + 1e-12 for f in fields)
+    assert all(not np.array_equal(a, b) for i, a in enumerate(fields) for b in fields[i + 1:])
+    for c in conds:
+        assert task.terrain_height_at(c, 0.0) == 0.0 and task.terrain_height_at(c, 0.9) == 0.0  # level start
+        assert max(task.terrain_height_at(c, x) for x in np.linspace(3, 15, 60)) > 0.02  # bumps ahead
+    flat = tasks.make("humanoid-run", ["terrain_height=0"])
+    assert flat.model(flat.train_conditions[0]).hfield_data.max() == 0.0
+
+
+def test_cost_terms_at_the_standing_pose(task):
+    x = jnp.asarray(task.initial_state(task.train_conditions[0]))
+    terms = {k: float(v) for k, v in task.terms(x, jnp.zeros(task.dU), 0).items()}
+    assert terms["upright"] < 5e-3 and terms["action"] == 0.0  # upright (within the initial noise), no command
+    vx = float(x[task.x_vel])  # the initial noise only
+    assert terms["speed"] == pytest.approx(task.config.w_speed * (vx - task.config.v_target) ** 2, rel=1e-9)
+    tilted = x.at[3:7].set(jnp.array([np.cos(0.25), np.sin(0.25), 0.0, 0.0]))  # 0.5 rad about x
+    up_z = np.cos(0.5)
+    assert float(task.terms(tilted, jnp.zeros(task.dU), 0)["upright"]) == pytest.approx(
+        task.config.w_upright * (1 - up_z), rel=1e-6)
+
+
+def test_a_limp_humanoid_falls_and_its_metric_stops_at_the_fall(task):
+    zero = lambda t, x, n: np.zeros(x.shape[:2] + (task.dU,))  # noqa: E731
+    traj = LockstepSampler().sample(task, zero, task.train_conditions[:1], 1, jax.random.PRNGKey(0))
+    X = traj.X[0]
+    assert task.fell(X)[0] and task.metric_extras(X, traj.U[0], None)["fell"][0] == 1.0
+    first = int(task.unhealthy(X)[0].argmax())
+    assert task.metric(X, traj.U[0], None)[0] == pytest.approx(X[0, first, 0] - X[0, 0, 0])
+
+
+def test_pushes_take_a_direction_in_the_horizontal_plane():
+    t = tasks.make("humanoid-run", ["train_push_force=300,300", "train_push_onset=0.3,0.3",
+                                    "train_push_angle=0,90", "T=60"])
+    f0, f1 = (c.push.force for c in t.train_conditions)
+    np.testing.assert_allclose(f0, (300, 0, 0), atol=1e-9)
+    np.testing.assert_allclose(f1, (0, 300, 0), atol=1e-9)
+    assert t.train_conditions[0].push.steps == 7  # 105 ms at 15 ms per control step
+    with pytest.raises(tasks.TaskOptionError, match="push_angle needs one value per push"):
+        tasks.make("humanoid-run", ["train_push_force=300", "train_push_onset=0.3", "train_push_angle=0,90"])
