@@ -426,7 +426,7 @@ class GPSKnownConfig(GPSConfig):
 
     traj: TrajConfig = TrajConfig(prior="none")  # KL step, initial controllers (no dynamics fit: no prior)
     planner: ILQRConfig = ILQRConfig()  # the initial trajectory optimization and the derivatives
-    plan_iterations: int = 10  # iLQR iterations from each initial controller before the first samples
+    plan_iterations: int = 0  # iLQR iterations from each initial controller before the first samples (docs/design.md)
     dyn_noise: float = 1e-6  # isotropic noise of the known dynamics (the LQR's marginals need one)
 
     def __post_init__(self):

@@ -1,0 +1,86 @@
+"""`gps-known` (the simulator as a known model) against `gps` and `mdgps` (fitted dynamics) on
+the walker, from the shipped demonstration, at equal simulator steps: a table.
+
+Every run has the same iterations and samples (5 per condition, 2 training conditions), so
+the sampled steps are equal; `gps-known` also simulates in the model (its `model_steps`:
+each controller's noise-free rollout, linearized every iteration), which the table adds to
+its simulator steps. The finite differences behind each linearization are reported apart
+(2 (nS + dU) + 1 physics steps per physics step for centred differences).
+
+    python benchmarks/gps_known_walker.py [--iterations 10] [--seeds 0 1 2] [--write PATH]
+
+Runs go to runs/gps-known-walker/ALGO-sSEED (finished ones are reused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from _page import replace_section
+
+from policysearch.run import TrainConfig, read_metrics, train
+
+ROOT = Path(__file__).resolve().parent.parent
+ALGOS = ("gps", "mdgps", "gps-known")
+HEADING = "## Walker: gps-known against gps and mdgps"
+
+
+def run(algo: str, seed: int, iterations: int, runs: Path) -> list[dict]:
+    out = runs / f"{algo}-s{seed}"
+    train(TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out),
+          console=Console(file=io.StringIO()))
+    return read_metrics(out / "metrics.csv")[:iterations]
+
+
+def summary(rows: list[dict]) -> dict:
+    last = rows[-1]
+    steps = int(last["env_steps"]) + int(last.get("model_steps") or 0)
+    ctrl_fell = float(last.get("extra/fell", "nan"))
+    net_fell = np.nanmean([float(last.get("policy/train_fell", "nan")), float(last.get("policy/test_fell", "nan"))])
+    return {"samples": int(last["samples"]), "simulator steps": steps, "controllers fell": ctrl_fell,
+            "network fell (train+test)": net_fell, "network distance (train)": float(last["policy/train_metric"]),
+            "wall s": float(last["wall_s"])}
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "gps-known-walker")
+    p.add_argument("--write", metavar="PATH")
+    args = p.parse_args(argv)
+    console = Console()
+    results = {a: [summary(run(a, s, args.iterations, args.runs)) for s in args.seeds] for a in ALGOS}
+    cols = list(next(iter(results.values()))[0])
+    table = Table(title=f"walker, {args.iterations} iterations, seeds {args.seeds} (median over seeds)")
+    table.add_column("algorithm")
+    for c in cols:
+        table.add_column(c, justify="right")
+    fmt = lambda v: f"{v:,.0f}" if abs(v) >= 100 else f"{v:.2f}"  # noqa: E731
+    rows = []
+    for a, per_seed in results.items():
+        med = [float(np.nanmedian([r[c] for r in per_seed])) for c in cols]
+        rows.append([a] + [fmt(v) if np.isfinite(v) else "nan" for v in med])
+        table.add_row(*rows[-1])
+    console.print(table)
+    lines = [HEADING, "",
+             f"`python benchmarks/gps_known_walker.py --iterations {args.iterations} --seeds "
+             f"{' '.join(map(str, args.seeds))}`: the walker from its demonstration, 5 samples per condition, the "
+             "defaults otherwise; the last iteration, median over seeds. Simulator steps are the sampled steps plus "
+             "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
+             "network's mean-action rollouts that did not fall (nan: all fell).", "",
+             "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    if args.write:
+        replace_section(Path(args.write), lines, HEADING)
+        console.print(f"wrote its section of {args.write}")
+
+
+if __name__ == "__main__":
+    main()
