@@ -48,17 +48,11 @@ def summary(rows: list[dict]) -> dict:
             "wall s": float(last["wall_s"])}
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--iterations", type=int, default=10)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "gps-known-walker")
-    p.add_argument("--write", metavar="PATH")
-    args = p.parse_args(argv)
-    console = Console()
-    results = {a: [summary(run(a, s, args.iterations, args.runs)) for s in args.seeds] for a in ALGOS}
+def part(iterations: int, seeds: list[int], runs: Path, console: Console) -> list[str]:
+    """Trains (or reuses) the runs; prints the table and returns the page's section."""
+    results = {a: [summary(run(a, s, iterations, runs)) for s in seeds] for a in ALGOS}
     cols = list(next(iter(results.values()))[0])
-    table = Table(title=f"walker, {args.iterations} iterations, seeds {args.seeds} (median over seeds)")
+    table = Table(title=f"walker, {iterations} iterations, seeds {seeds} (median over seeds)")
     table.add_column("algorithm")
     for c in cols:
         table.add_column(c, justify="right")
@@ -70,13 +64,24 @@ def main(argv=None) -> None:
         table.add_row(*rows[-1])
     console.print(table)
     lines = [HEADING, "",
-             f"`python benchmarks/gps_known_walker.py --iterations {args.iterations} --seeds "
-             f"{' '.join(map(str, args.seeds))}`: the walker from its demonstration, 5 samples per condition, the "
+             f"`python benchmarks/gps_known_walker.py --iterations {iterations} --seeds "
+             f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, the "
              "defaults otherwise; the last iteration, median over seeds. Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
              "network's mean-action rollouts that did not fall (nan: all fell).", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows] + [""]
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "gps-known-walker")
+    p.add_argument("--write", metavar="PATH")
+    args = p.parse_args(argv)
+    console = Console()
+    lines = part(args.iterations, args.seeds, args.runs, console)
     if args.write:
         replace_section(Path(args.write), lines, HEADING)
         console.print(f"wrote its section of {args.write}")

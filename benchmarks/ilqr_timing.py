@@ -84,8 +84,10 @@ def main(argv=None) -> None:
              f"{'forward' if args.forward else 'centred'} differences), from a rollout of zero actions; seconds, "
              f"the median of {args.repeats} after a warm-up. `iteration` is one whole `ilqr.iterate` (derivatives, "
              "expansion, backward pass, line search; the humanoid falls under zero actions, so the line search "
-             f"tries several steps: `line_search_rollouts`). On {cores} cores the derivatives, split over the "
-             f"threads by time step, ran {speedup:.2f}x as fast as on one.", "",
+             f"tries several steps: `line_search_rollouts`). The derivatives dominate: every physics step takes "
+             f"2 (nS + dU) + 1 = {2 * (nS + task.dU) + 1} evaluations of MuJoCo's dynamics, each with the contact "
+             f"solver (the fallen humanoid touches the ground at many points). On {cores} cores the derivatives, "
+             f"split over the threads by time step, ran {speedup:.2f}x as fast as on one.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |"
               for r in rows]

@@ -331,6 +331,8 @@ def main(argv=None) -> None:
     p.add_argument("--no-trpo", action="store_true", help="leave out paper 1's part (trpo)")
     p.add_argument("--no-figure1", action="store_true",
                    help="leave out paper 3's Figure 1 (the baselines' sweep, benchmarks/figure1.py)")
+    p.add_argument("--no-known", action="store_true",
+                   help="leave out paper 2's part (gps-known on the walker, push recovery)")
     args = p.parse_args(argv)
     console = Console()
     lines = [
@@ -389,6 +391,14 @@ def main(argv=None) -> None:
 
         img = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "bench" / "img"
         lines += figure1.part(ROOT / "runs" / "bench", img, console)
+    if not args.no_known:
+        import gps_known_walker
+        import push_recovery
+
+        lines += gps_known_walker.part(10, args.seeds, ROOT / "runs" / "gps-known-walker", console)
+        lines += push_recovery.part("gps-known", args.seeds, 10, ROOT / "runs" / "push-recovery",
+                                    Path(args.write).parent / "img" if args.write else ROOT / "runs" / "push-recovery",
+                                    console)
     if not args.no_trpo:
         lines += trpo_part(args, console)
     lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "

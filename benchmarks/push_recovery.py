@@ -1,0 +1,157 @@
+"""Push recovery on the walker (paper 2): a policy trained on four pushes, tested on a grid of
+push magnitudes x onsets (gait phases) not used in training; a push is recovered from when
+the walker does not fall within 2 s after it. Prints the grid, draws it as a figure, and
+measures the shipped demonstration's stabilized controller on the same grid for reference
+(the largest push it recovers from).
+
+    python benchmarks/push_recovery.py [--algo gps-known] [--seeds 0 1 2] [--iterations 10]
+                                       [--write docs/results.md]
+
+Training pushes: +-300 N and +-400 N (forward and backward) at 1.0 s and 2.0 s; test grid:
+250, 300, 400, 500 N, forward and backward, at onsets 1.25, 1.75, 2.25 and 2.75 s (the
+demonstration's gait phases there differ from the training onsets'). Runs go to
+runs/push-recovery/ALGO-sSEED (finished ones are reused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from _page import replace_section
+
+from policysearch import tasks
+from policysearch.run import TrainConfig, _load_run, train
+from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
+
+ROOT = Path(__file__).resolve().parent.parent
+TRAIN = ["train_push_force=300,-300,400,-400", "train_push_onset=1,1,2,2"]
+MAGNITUDES = (250.0, 300.0, 400.0, 500.0)
+ONSETS = (1.25, 1.75, 2.25, 2.75)
+WINDOW_S = 2.0  # recovered: no fall within this long after the push starts
+HEADING = "## Push recovery (walker)"
+
+
+def grid_task():
+    forces = [s * m for m in MAGNITUDES for s in (1, -1) for _ in ONSETS]
+    onsets = [o for _ in MAGNITUDES for _ in (1, -1) for o in ONSETS]
+    opts = TRAIN + ["test_push_force=" + ",".join(f"{f:g}" for f in forces),
+                    "test_push_onset=" + ",".join(f"{o:g}" for o in onsets)]
+    return tasks.make("walker", opts)
+
+
+def recovered(task, X: np.ndarray, condition) -> np.ndarray:
+    """[N] bool: no fall from the push's onset to WINDOW_S after it."""
+    p = condition.push
+    end = min(task.T, p.onset + int(round(WINDOW_S / task.dt)))
+    return ~task.unhealthy(X[:, :end]).any(-1)
+
+
+def grid(task, policy) -> np.ndarray:
+    """Recovered fraction [magnitudes, onsets] (forward and backward pooled) of the policy's
+    mean-action rollouts on the grid's test conditions."""
+    conds = task.test_conditions
+    traj = LockstepSampler().sample(task, policy, conds, 1, None, noise=np.zeros((len(conds), 1, task.T, task.dU)))
+    ok = np.array([recovered(task, traj.X[m], c)[0] for m, c in enumerate(conds)], float)
+    return ok.reshape(len(MAGNITUDES), 2, len(ONSETS)).mean(1)
+
+
+def demo_policy(task):
+    ctrl = task.demo_controller(action_std=0.05)
+    M = len(task.test_conditions)
+    return LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * M), ctrl))
+
+
+def trained(algo: str, seed: int, iterations: int, runs: Path, console: Console) -> Path:
+    out = runs / f"{algo}-s{seed}"
+    console.print(f"training {algo} seed {seed} on 4 pushes ({iterations} iterations) -> {out}")
+    train(TrainConfig(task="walker", task_options=tuple(TRAIN), algo=algo, iterations=iterations, seed=seed, out=out),
+          console=Console(file=io.StringIO()))
+    return out
+
+
+def network_grid(run: Path, task) -> np.ndarray:
+    train_cfg, _, algo, state, _ = _load_run(run, None, "evaluate")
+    return grid(task, algo.eval_policy(train_cfg.algo_config, state, task))
+
+
+def figure(grids: dict[str, np.ndarray], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(grids), figsize=(3.6 * len(grids), 3.2), constrained_layout=True, squeeze=False)
+    for ax, (label, g) in zip(axes[0], grids.items()):
+        im = ax.imshow(g, vmin=0, vmax=1, cmap="RdYlGn", origin="lower", aspect="auto")
+        ax.set_xticks(range(len(ONSETS)), [f"{o:g}" for o in ONSETS])
+        ax.set_yticks(range(len(MAGNITUDES)), [f"{m:g}" for m in MAGNITUDES])
+        ax.set_xlabel("push onset (s)")
+        ax.set_ylabel("push (N, 100 ms)")
+        ax.set_title(label, fontsize=9)
+        for i in range(g.shape[0]):
+            for j in range(g.shape[1]):
+                ax.text(j, i, f"{g[i, j]:.2f}", ha="center", va="center", fontsize=8)
+    fig.colorbar(im, ax=axes[0].tolist(), label="recovered (no fall within 2 s)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path, console: Console) -> list[str]:
+    """Trains (or reuses) the runs, measures the grids, prints them, draws the figure into
+    img_dir and returns the page's section."""
+    task = grid_task()
+    demo_label, net_label = "demonstration (stabilized, noise-free)", f"{algo} network, mean of seeds {seeds}"
+    grids = {demo_label: grid(task, demo_policy(task))}
+    grids[net_label] = np.mean([network_grid(trained(algo, s, iterations, runs, console), task) for s in seeds], 0)
+    for label, g in grids.items():
+        table = Table(title=f"{label}: recovered fraction (forward and backward pushes)")
+        table.add_column("push (N)")
+        for o in ONSETS:
+            table.add_column(f"{o:g} s", justify="right")
+        for m, row in zip(MAGNITUDES, g):
+            table.add_row(f"{m:g}", *(f"{v:.2f}" for v in row))
+        console.print(table)
+    largest = lambda g: max((m for m, row in zip(MAGNITUDES, g) if row.min() == 1.0), default=None)  # noqa: E731
+    img = img_dir / "push-recovery-walker.png"
+    figure(grids, img)
+    net, demo = grids[net_label], grids[demo_label]
+    return [HEADING, "",
+            f"`python benchmarks/push_recovery.py --algo {algo} --seeds {' '.join(map(str, seeds))} "
+            f"--iterations {iterations}`: trained on four pushes (+-300 N and +-400 N for 100 ms at 1 s and 2 s), "
+            "tested with the mean action on 250-500 N pushes, forward and backward, at onsets 1.25-2.75 s; "
+            "recovered: no fall within 2 s of the push.", "",
+            f"![push recovery](img/{img.name})", "",
+            f"- {algo}'s network: {net.mean():.0%} of the grid recovered (target: at least 80% of pushes of 250-500 N "
+            f"at 4 unseen phases, **{'met' if net.mean() >= 0.8 else 'missed'}**); the largest push recovered at "
+            f"every onset: {largest(net) or 'none'}.",
+            f"- The demonstration's stabilized controller alone: {demo.mean():.0%}; the largest push recovered at "
+            f"every onset: {largest(demo) or 'none'}.", ""]
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", default="gps-known")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "push-recovery")
+    p.add_argument("--write", metavar="PATH")
+    args = p.parse_args(argv)
+    console = Console()
+    img_dir = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "push-recovery"
+    lines = part(args.algo, args.seeds, args.iterations, args.runs, img_dir, console)
+    if args.write:
+        replace_section(Path(args.write), lines, HEADING)
+        console.print(f"wrote its section of {args.write}")
+
+
+if __name__ == "__main__":
+    main()
