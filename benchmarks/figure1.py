@@ -83,7 +83,7 @@ def claims(spec, results) -> list[str]:
         if ours and planners:
             a, (label, b) = float(np.median(ours)), min(planners.items(), key=lambda kv: kv[1])
             rows.append(("peg3d: lqr beats iLQG with the known model (final distance, median over seeds; the best "
-                         "iLQG variant)", f"{OURS} {a:.3f}, {label} {b:.3f}", "holds" if a < b else "does not hold"))
+                         "iLQG variant)", f"{OURS} {a:.3g}, {label} {b:.3g}", "holds" if a < b else "does not hold"))
     if "swimmer" in spec.tasks:
         best = {label: _best(spec, results, "swimmer", label) for label in baselines if "cem" in label or "rwr" in label}
         rows.append(("swimmer: the model-free methods cannot initiate forward motion (sec. 5.1); with networks "

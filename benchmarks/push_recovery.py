@@ -8,7 +8,8 @@ measures the shipped demonstration's stabilized controller on the same grid for 
                                        [--write docs/results.md]
 
 Training pushes: +-300 N and +-400 N (forward and backward) at 1.0 s and 2.0 s; test grid:
-250, 300, 400, 500 N, forward and backward, at onsets 1.25, 1.75, 2.25 and 2.75 s (the
+50-500 N (the target's 250, 300, 400, 500 N and smaller ones, to find the largest push the
+planar walker takes), forward and backward, at onsets 1.25, 1.75, 2.25 and 2.75 s (the
 demonstration's gait phases there differ from the training onsets'). Runs go to
 runs/push-recovery/ALGO-sSEED (finished ones are reused).
 """
@@ -33,7 +34,8 @@ from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
 
 ROOT = Path(__file__).resolve().parent.parent
 TRAIN = ["train_push_force=300,-300,400,-400", "train_push_onset=1,1,2,2"]
-MAGNITUDES = (250.0, 300.0, 400.0, 500.0)
+MAGNITUDES = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 400.0, 500.0)  # the target: 250-500 N
+TARGET_FROM = 250.0
 ONSETS = (1.25, 1.75, 2.25, 2.75)
 WINDOW_S = 2.0  # recovered: no fall within this long after the push starts
 HEADING = "## Push recovery (walker)"
@@ -120,21 +122,26 @@ def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path
         for m, row in zip(MAGNITUDES, g):
             table.add_row(f"{m:g}", *(f"{v:.2f}" for v in row))
         console.print(table)
-    largest = lambda g: max((m for m, row in zip(MAGNITUDES, g) if row.min() == 1.0), default=None)  # noqa: E731
+    def largest(g) -> str:
+        ok = [m for m, row in zip(MAGNITUDES, g) if row.min() == 1.0]
+        return f"{max(ok):g} N" if ok else "none"
+
     img = img_dir / "push-recovery-walker.png"
     figure(grids, img)
     net, demo = grids[net_label], grids[demo_label]
+    target = net[np.asarray(MAGNITUDES) >= TARGET_FROM].mean()
     return [HEADING, "",
             f"`python benchmarks/push_recovery.py --algo {algo} --seeds {' '.join(map(str, seeds))} "
             f"--iterations {iterations}`: trained on four pushes (+-300 N and +-400 N for 100 ms at 1 s and 2 s), "
-            "tested with the mean action on 250-500 N pushes, forward and backward, at onsets 1.25-2.75 s; "
+            "tested with the mean action on 50-500 N pushes, forward and backward, at onsets 1.25-2.75 s; "
             "recovered: no fall within 2 s of the push.", "",
             f"![push recovery](img/{img.name})", "",
-            f"- {algo}'s network: {net.mean():.0%} of the grid recovered (target: at least 80% of pushes of 250-500 N "
-            f"at 4 unseen phases, **{'met' if net.mean() >= 0.8 else 'missed'}**); the largest push recovered at "
-            f"every onset: {largest(net) or 'none'}.",
-            f"- The demonstration's stabilized controller alone: {demo.mean():.0%}; the largest push recovered at "
-            f"every onset: {largest(demo) or 'none'}.", ""]
+            f"- {algo}'s network: {target:.0%} of the 250-500 N pushes recovered (target: at least 80% at 4 unseen "
+            f"phases, **{'met' if target >= 0.8 else 'missed'}**); the largest push recovered at every onset and in "
+            f"both directions: {largest(net)}.",
+            f"- The demonstration's stabilized controller alone: "
+            f"{demo[np.asarray(MAGNITUDES) >= TARGET_FROM].mean():.0%} of the 250-500 N pushes; the largest push "
+            f"recovered at every onset and in both directions: {largest(demo)}.", ""]
 
 
 def main(argv=None) -> None:

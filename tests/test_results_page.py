@@ -155,8 +155,8 @@ def test_figure1_claims_are_judged_from_the_sweep():
     lines = "\n".join(figure1.claims(spec, _fig1_results(spec, bad)))
     assert "does not hold (cem-20)" in lines
     claim = "| peg3d: lqr beats iLQG with the known model (final distance, median over seeds; the best iLQG variant) |"
-    assert f"{claim} lqr-gmm-5 0.010, ilqg 0.001 | does not hold |" in lines
+    assert f"{claim} lqr-gmm-5 0.01, ilqg 0.001 | does not hold |" in lines
     # the verdict is against the strongest planner variant in the SPEC
     other = {**good, ("peg3d", "ilqg-state"): [(0, 0.002)]}
-    assert f"{claim} lqr-gmm-5 0.010, ilqg-state 0.002 | does not hold |" in "\n".join(
+    assert f"{claim} lqr-gmm-5 0.01, ilqg-state 0.002 | does not hold |" in "\n".join(
         figure1.claims(spec, _fig1_results(spec, other)))
