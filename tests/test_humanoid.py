@@ -45,7 +45,8 @@ def test_cost_terms_at_the_standing_pose(task):
         task.config.w_upright * (1 - up_z), rel=1e-6)
 
 
-def test_a_limp_humanoid_falls_and_its_metric_stops_at_the_fall(task):
+def test_a_limp_humanoid_falls_and_its_metric_stops_at_the_fall():
+    task = tasks.make("humanoid-run", ["T=100"])  # 1.5 s
     zero = lambda t, x, n: np.zeros(x.shape[:2] + (task.dU,))  # noqa: E731
     traj = LockstepSampler().sample(task, zero, task.train_conditions[:1], 1, jax.random.PRNGKey(0))
     X = traj.X[0]

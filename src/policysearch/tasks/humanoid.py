@@ -3,7 +3,7 @@ Levine & Abbeel's workshop abstract sec. II: a network policy for 3D humanoid ru
 uneven terrain, initialized from one demonstration).
 
 Model: Gymnasium's humanoid (21 joints, 17 motors; assets/humanoid.xml, the changes listed
-there) on a height field. Each condition draws its own terrain from a seed: smooth random
+there) on a height field (24 m x 20 m). Each condition draws its own terrain from a seed: smooth random
 bumps of at most `terrain_height` (horizontal length scale `terrain_scale`), flat within
 `flat_start` of the start so that every episode begins standing on level ground. Training
 conditions use seeds 0 .. train-1, test conditions 1000 .. 1000+test-1: the test terrain is
@@ -14,8 +14,8 @@ State x = [qpos; qvel] (dX = 24 + 23 = 47): the free root's position and unit qu
 the hinge velocities. The policy observes x without the root's horizontal position (x, y).
 Actions u [dU = 17]: motor commands within [-0.4, 0.4] (Gymnasium's range).
 
-Cost: w_speed (vx - v_target)^2 + w_height (z - z_target)^2 + w_upright (1 - up_z) +
-w_action |u|^2, with up_z the torso's z axis' vertical component, 1 - 2 (q_x^2 + q_y^2).
+Cost: w_speed (vx - v_target)^2 + w_lateral vy^2 + w_height (z - z_target)^2 +
+w_upright (1 - up_z) + w_action |u|^2, with up_z the torso's z axis' vertical component, 1 - 2 (q_x^2 + q_y^2).
 Metric: the distance run forward before falling (torso below healthy_z[0], Gymnasium's
 Humanoid-v5 range); `fell` as an extra.
 
@@ -38,7 +38,7 @@ from policysearch.tasks.locomotion import push_conditions
 jnp = lazy("jax.numpy")
 
 X_RANGE = (-3.0, 21.0)  # the height field's extent along x (m), as in assets/humanoid.xml
-Y_RANGE = (-2.0, 2.0)
+Y_RANGE = (-10.0, 10.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +49,7 @@ class HumanoidRunConfig:
     frame_skip: int = 5  # physics steps (3 ms) per control step, Gymnasium's
     v_target: float = 2.0  # forward speed to track (m/s): 10 m in 5 s
     w_speed: float = 1.0  # penalty per (m/s)^2 of speed error
+    w_lateral: float = 1.0  # penalty per (m/s)^2 of sideways speed (the field is 20 m wide)
     z_target: float = 1.3  # torso height to hold (m; standing: 1.4)
     w_height: float = 10.0  # penalty per m^2 of torso height error
     w_upright: float = 5.0  # penalty per unit of 1 - up_z (about tilt^2 / 2)
@@ -69,7 +70,7 @@ class HumanoidRunConfig:
     push_duration: float = 0.105  # s every push lasts: 7 control steps (paper 2: 100 ms)
 
     def __post_init__(self):
-        check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "terrain_height",
+        check_ranges(self, nonnegative=("w_speed", "w_lateral", "w_height", "w_upright", "w_action", "terrain_height",
                                         "flat_start", "init_noise"),
                      positive=("terrain_scale", "push_duration"))
 
@@ -168,6 +169,7 @@ class HumanoidRun(Task):
         up_z = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)
         return {
             "speed": c.w_speed * (x[self.x_vel] - c.v_target) ** 2,
+            "lateral": c.w_lateral * x[self.x_vel + 1] ** 2,
             "height": c.w_height * (x[2] - c.z_target) ** 2,
             "upright": c.w_upright * (1.0 - up_z),
             "action": c.w_action * jnp.sum(u**2),

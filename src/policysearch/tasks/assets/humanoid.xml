@@ -3,7 +3,8 @@ policysearch: adapted from Gymnasium 1.x, gymnasium/envs/mujoco/assets/humanoid.
 (MIT License, Copyright (c) Farama Foundation), itself based on OpenAI Gym's model.
 Changes: integrator implicitfast instead of RK4 (mujoco.mjd_transitionFD, which the
 planner linearizes with, does not support RK4); the floor plane replaced by a height field
-"terrain" (24 m x 4 m, from x = -3 m), whose elevations humanoid-run writes per condition.
+"terrain" (24 m x 20 m, from x = -3 m, 1 m thick so that nothing sinks through it), whose
+elevations humanoid-run writes per condition.
 -->
 <mujoco model="humanoid">
     <compiler angle="degree" inertiafromgeom="true"/>
@@ -26,7 +27,7 @@ planner linearizes with, does not support RK4); the floor plane replaced by a he
         <texture builtin="checker" height="100" name="texplane" rgb1="0 0 0" rgb2="0.8 0.8 0.8" type="2d" width="100"/>
         <material name="MatPlane" reflectance="0.5" shininess="1" specular="1" texrepeat="60 60" texture="texplane"/>
         <material name="geom" texture="texgeom" texuniform="true"/>
-        <hfield name="terrain" nrow="41" ncol="481" size="12 2 1 0.1"/>
+        <hfield name="terrain" nrow="161" ncol="481" size="12 10 1 1"/>
     </asset>
     <worldbody>
         <light cutoff="100" diffuse="1 1 1" dir="-0 0 -1.3" directional="true" exponent="1" pos="0 0 1.3" specular=".1 .1 .1"/>
