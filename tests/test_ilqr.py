@@ -297,15 +297,20 @@ def test_known_dynamics_are_the_linear_models_own():
 
 
 def test_gps_known_trains_a_network_on_pointmass_and_resumes_exactly(tmp_path):
-    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "a"))
+    from policysearch.config import GPSKnownConfig
+
+    cfg = GPSKnownConfig(plan_iterations=10)  # the initial controllers optimized by iLQR first
+    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "a",
+                      algo_config=cfg))
     rows = read_metrics(tmp_path / "a" / "metrics.csv")
     steps = [int(r["model_steps"]) for r in rows]
     assert steps[0] > 0 and all(b > a for a, b in zip(steps, steps[1:]))  # the model's rollouts are counted
     assert int(rows[-1]["samples"]) == 3 * 4 * 5  # and the samples apart from them
     # the network alone, on the training starts and on starts it never saw
     assert float(rows[-1]["policy/train_metric"]) < 0.02 and float(rows[-1]["policy/test_metric"]) < 0.02
-    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=1, seed=0, out=tmp_path / "b"))
-    train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "b"))
+    for iterations in (1, 3):
+        train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=iterations, seed=0, out=tmp_path / "b",
+                          algo_config=cfg))
     assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
 
 
