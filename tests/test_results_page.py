@@ -160,3 +160,26 @@ def test_figure1_claims_are_judged_from_the_sweep():
     other = {**good, ("peg3d", "ilqg-state"): [(0, 0.002)]}
     assert f"{claim} lqr-gmm-5 0.01, ilqg-state 0.002 | does not hold |" in "\n".join(
         figure1.claims(spec, _fig1_results(spec, other)))
+
+
+def test_push_recovery_grid_and_its_judgement():
+    import numpy as np
+
+    import push_recovery as pr
+
+    task = pr.grid_task()
+    n = len(pr.MAGNITUDES) * 2 * len(pr.ONSETS)
+    assert len(task.train_conditions) == 4 and len(task.test_conditions) == n
+    # every grid cell is one test push, none of them at a training onset
+    train_onsets = {c.push.onset for c in task.train_conditions}
+    assert not train_onsets & {c.push.onset for c in task.test_conditions}
+    forces = sorted({abs(c.push.force[0]) for c in task.test_conditions})
+    assert forces == list(pr.MAGNITUDES)
+    # recovered: no fall up to 2 s after the push begins; a fall after that window does not count
+    cond = task.test_conditions[0]
+    X = np.zeros((3, task.T, task.dX))
+    X[..., 1] = 1.2  # standing height
+    p, window = cond.push.onset, int(round(pr.WINDOW_S / task.dt))
+    X[1, p + window // 2, 1] = 0.5  # falls within the window
+    X[2, min(task.T - 1, p + window + 5), 1] = 0.5  # falls after it
+    np.testing.assert_array_equal(pr.recovered(task, X, cond), [True, False, True])
