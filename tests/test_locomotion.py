@@ -327,3 +327,14 @@ def test_the_planner_sees_the_push_as_the_sampler_does():
     new = plant.rollout(U2)
     pred = B[52] @ du
     np.testing.assert_allclose(plant.diff(new.states[53], ref.states[53]), pred, atol=2e-3 * np.abs(pred).max())
+
+
+def test_the_demonstration_as_a_stationary_phase_policy_walks_every_condition(walker):
+    policy = walker.phase_policy()
+    conds = walker.train_conditions + walker.test_conditions
+    X = policy.X
+    np.testing.assert_array_equal(policy.phase(X[[10, 250, 400]]), [10, 250, 400])  # the nominal is its own phase
+    traj = LockstepSampler().sample(walker, policy, conds, 1, None, noise=np.zeros((len(conds), 1, walker.T, walker.dU)))
+    Xr = traj.X[:, 0]
+    assert not walker.fell(Xr).any()  # the time-indexed gains, made stationary, still walk
+    assert np.all(walker.distance(Xr) > 4.5)

@@ -398,6 +398,51 @@ class Walker(LeggedLocomotion):
             raise ValueError(f"the walker demonstration has {demo.U.shape[0]} steps, fewer than T={self.T}")
         return tracking_controller(demo.X[: self.T], demo.U[: self.T], demo.K[: self.T], action_std)
 
+    def phase_policy(self, velocity_weight: float = 0.05, action_std: float = 0.0) -> "PhasePolicy":
+        """The demonstration as a stationary policy of the observation (`PhasePolicy`)."""
+        demo = self.demo()
+        return PhasePolicy(demo.X, demo.U, demo.K, self.obs_idx, self._model.nq - self.hidden_root,
+                           velocity_weight, action_std)
+
+
+class PhasePolicy:
+    """A time-indexed tracking controller u_t = U_t + K_t (x - X_t) made stationary: at every
+    state the phase is the nearest nominal state in the observation,
+
+        tau(x) = argmin_t sum_i w_i ((o_i(x) - o_i(X_t)) / s_i)^2,
+
+    with s_i the nominal's spread of coordinate i and w_i = 1 for positions, `velocity_weight`
+    for velocities; then u = U_tau + K_tau (x - X_tau) with the unobserved root position's
+    difference set to 0 (the gait may run ahead or behind), clipped to [-1, 1]. A sampler
+    policy (`policy(t, x, noise)`, t unused) that a network can imitate, since it depends on the
+    observation alone (docs/design.md, "Walker, not solved"). Shapes: X [T, dX], U [T, dU],
+    K [T, dU, dX]; obs_idx [dO], the first n_pos of them positions."""
+
+    def __init__(self, X, U, K, obs_idx, n_pos: int, velocity_weight: float = 0.05, action_std: float = 0.0):
+        self.X, self.U, self.K, self.obs_idx = np.asarray(X), np.asarray(U), np.asarray(K), np.asarray(obs_idx)
+        self.action_std = action_std
+        self._scale = self.X[:, self.obs_idx].std(0) + 1e-3
+        self._w = np.ones(len(self.obs_idx))
+        self._w[n_pos:] = velocity_weight
+        self._hidden = np.setdiff1d(np.arange(self.X.shape[1]), self.obs_idx)
+
+    def phase(self, x: np.ndarray) -> np.ndarray:
+        """tau [n] of states x [n, dX]."""
+        d = (self.X[None, :, self.obs_idx] - x[:, None, self.obs_idx]) / self._scale
+        return np.argmin(np.einsum("ntd,d->nt", d**2, self._w), axis=1)
+
+    def mean(self, x: np.ndarray) -> np.ndarray:
+        """u [..., dU] of states x [..., dX]."""
+        flat = x.reshape(-1, x.shape[-1])
+        tau = self.phase(flat)
+        dx = flat - self.X[tau]
+        dx[:, self._hidden] = 0.0
+        u = self.U[tau] + np.einsum("nux,nx->nu", self.K[tau], dx)
+        return np.clip(u, -1.0, 1.0).reshape(x.shape[:-1] + (self.U.shape[1],))
+
+    def __call__(self, t, x, noise):
+        return self.mean(x) + self.action_std * noise
+
 
 def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
     """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I): X [T, dX], U [T, dU], K [T, dU, dX]."""
