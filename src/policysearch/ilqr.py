@@ -59,7 +59,7 @@ from policysearch.tasks.base import Physics
 SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 
 __all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
-           "feedback", "known_dynamics", "mpc", "squash"]
+           "feedback", "controller_gains", "known_dynamics", "mpc", "squash"]
 
 
 class Trajectory(NamedTuple):
@@ -474,6 +474,14 @@ def feedback(plant: Plant, traj: Trajectory, schedule: Schedule | None = None, t
         if gains.ok or schedule.mu > config.mu_max:
             return gains, G
         schedule = _grow(config, schedule)
+
+
+def controller_gains(plant: Plant, traj: Trajectory, K_s: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plan and its feedback K_s [T, dU, nS] (on v and the tangent state) as a linear
+    controller on the task's state, u = U + J K_s G^+ (x - X) = K x + k, with J = du/dv (1
+    without limits) and G [T, dX, nS] = dx/ds. Returns K [T, dU, dX], k [T, dU]."""
+    K = np.einsum("tus,tsx->tux", plant.actions(traj.V)[1][:, :, None] * K_s, np.linalg.pinv(G))
+    return K, traj.U - np.einsum("tux,tx->tu", K, traj.X)
 
 
 def known_dynamics(plant: Plant, traj: Trajectory, noise: float = 1e-6, t0: int = 0) -> LinearDynamics:

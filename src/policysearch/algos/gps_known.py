@@ -76,9 +76,8 @@ def _mean_rollout(plant: ilqr.Plant, ctrl: LinearGaussian) -> ilqr.Trajectory:
 
 def _as_controller(plant: ilqr.Plant, traj: ilqr.Trajectory, K_s: np.ndarray, G: np.ndarray,
                    S: np.ndarray) -> LinearGaussian:
-    """u = U + J K_s G^+ (x - X) with covariance S [T, dU, dU]."""
-    K = np.einsum("tus,tsx->tux", plant.actions(traj.V)[1][:, :, None] * K_s, np.linalg.pinv(G))
-    k = traj.U - np.einsum("tux,tx->tu", K, traj.X)
+    """u = U + J K_s G^+ (x - X) (`ilqr.controller_gains`) with covariance S [T, dU, dU]."""
+    K, k = ilqr.controller_gains(plant, traj, K_s, G)
     return jax.tree.map(np.asarray, lingauss.from_covariance(K, k, S))
 
 

@@ -54,7 +54,7 @@ def _plants(config: Config, task) -> list[ilqr.Plant]:
     cache = task.__dict__.setdefault("_ilqr_plants", {})
     out = []
     for c in task.train_conditions:
-        key = (c.name, config.fd_eps, config.centred, config.limits, config.threads)
+        key = (c.name, config)  # a plant carries its settings (regularization, limits, ...)
         if key not in cache:
             cache[key] = ilqr.Plant(task, c, config)
         out.append(cache[key])
@@ -66,9 +66,7 @@ def _controller(config: Config, plant: ilqr.Plant, traj: ilqr.Trajectory, K_s: n
     """The plan and its feedback as a controller on x: u = U + J K_s G^+ (x - X), with
     J = du/dv (1 without limits)."""
     dU = traj.U.shape[1]
-    K_s = plant.actions(traj.V)[1][:, :, None] * K_s
-    K = np.einsum("tus,tsx->tux", K_s, np.linalg.pinv(G))
-    k = traj.U - np.einsum("tux,tx->tu", K, traj.X)
+    K, k = ilqr.controller_gains(plant, traj, K_s, G)
     T = len(k)
     S = np.broadcast_to(config.ctrl_var * np.eye(dU), (T, dU, dU))
     return jax.tree.map(np.asarray, lingauss.from_covariance(K, k, S))
