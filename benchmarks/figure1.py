@@ -1,6 +1,6 @@
 """Paper 3's Figure 1 reproduced: the sweep of `benchmarks/specs/paper3-figure1.toml` (lqr
-with and without the GMM prior against REPS, REPS 20+500, CEM, RWR and iLQG with the known
-model, on linear-Gaussian controllers), its page, and the paper's claims judged on it.
+with and without the GMM prior against REPS, REPS 20+500, CEM, RWR, PILCO and iLQG with the
+known model, on linear-Gaussian controllers), its page, and the paper's claims judged on it.
 
     python benchmarks/figure1.py [--runs runs/bench] [--write docs/figure1.md]
 
@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure1.toml"
 OURS = "lqr-gmm-5"
 BASELINES = ("reps", "reps-pseudo", "cem", "rwr")  # the model-free comparison methods (algorithm names)
+MODEL_BASED = ("pilco",)
 
 
 def _median_hit(spec, results, task, label) -> float:
@@ -71,10 +72,12 @@ def claims(spec, results) -> list[str]:
                      "holds" if holds else "does not hold" + (f" ({', '.join(beaten)} as fast or faster)" if beaten else "")))
     if "peg3d" in spec.tasks:
         th = spec.thresholds["peg3d"]
-        inserted = [label for label in baselines if any(th.reached(b) for b in _best(spec, results, "peg3d", label))]
+        ran = [v.label for v in spec.variants if v.algo in BASELINES + MODEL_BASED
+               and (v.tasks is None or "peg3d" in v.tasks)]
+        inserted = [label for label in ran if any(th.reached(b) for b in _best(spec, results, "peg3d", label))]
         rows.append(("peg3d: no baseline inserts the peg (no seed of any baseline ever within the threshold)",
                      ", ".join(f"{label} {min(_best(spec, results, 'peg3d', label), default=float('nan')):.3f}"
-                               for label in baselines),
+                               for label in ran),
                      "holds" if not inserted else f"does not hold ({', '.join(inserted)})"))
         # against the strongest planner variant (the SPEC may hold several regularizations)
         ours = _finals(results, "peg3d", OURS)
@@ -85,11 +88,26 @@ def claims(spec, results) -> list[str]:
             rows.append(("peg3d: lqr beats iLQG with the known model (final distance, median over seeds; the best "
                          "iLQG variant)", f"{OURS} {a:.3g}, {label} {b:.3g}", "holds" if a < b else "does not hold"))
     if "swimmer" in spec.tasks:
+        th_s = spec.thresholds["swimmer"]
         best = {label: _best(spec, results, "swimmer", label) for label in baselines if "cem" in label or "rwr" in label}
         rows.append(("swimmer: the model-free methods cannot initiate forward motion (sec. 5.1); with networks "
                      "and 100 samples RWR reached 0.5 m after 4000 samples and CEM 2.1 m after 3000 (sec. 5.2)",
                      "; ".join(f"{label} {np.median(v):.2f} m" for label, v in best.items() if v)
                      + f" (best distance within {spec.budget:,} samples, median)", "reported"))
+        for v in spec.variants:
+            if v.algo != "pilco" or (v.tasks is not None and "swimmer" not in v.tasks):
+                continue
+            done = [r for r in results if r["key"][:2] == ("swimmer", v.label) and r["status"] == "done" and r["rows"]]
+            best = _best(spec, results, "swimmer", v.label)
+            secs = [float(row["time/update_s"]) for r in done for row in r["rows"]
+                    if row.get("time/update_s") not in (None, "")]
+            hit = _median_hit(spec, results, "swimmer", v.label)
+            rows.append(("swimmer: PILCO learns it, at about 50 minutes per iteration (sec. 5.1)",
+                         f"{v.label}: best {np.median(best):.2f} m within {v.budget or spec.budget:,} samples "
+                         f"(median of {len(best)} seeds), past {th_s.value:g} m: "
+                         f"{'never' if not np.isfinite(hit) else f'{hit:,.0f} samples'}; "
+                         f"{np.median(secs) / 60:.1f} min per iteration (median, update only)" if best and secs
+                         else f"{v.label}: no finished run", "reported"))
     lines = ["### Paper 3's claims on Figure 1, judged on this sweep", "",
              "| claim | ours | verdict |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
@@ -132,7 +150,8 @@ def part(runs: Path, img_dir: Path, console: Console) -> list[str]:
     page[2:2] = [f"`policysearch bench benchmarks/specs/paper3-figure1.toml` (or `python benchmarks/figure1.py`). "
                  "`samples` counts the rollouts of every training condition together; the thresholds are the SPEC's "
                  "(peg inserted within 0.1, octopus within 0.05, swimmer past 0.5 m). iLQG draws no samples: its "
-                 "line is its final plan. PILCO is not in the library yet.", ""]
+                 "line is its final plan. PILCO runs on the swimmer and the 2D pegs only, to its own smaller budget (an "
+                 "iteration takes minutes; the paper did not run it on the octopus either).", ""]
     return page + claims(spec, results)
 
 

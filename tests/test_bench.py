@@ -41,6 +41,8 @@ def _toml(tmp_path, text: str):
     ({"task_options": {"reacher2d": ["T=-4"]}}, "task_options.reacher2d"),
     ({"name": "../up"}, "must be letters, digits"),
     ({"variants": [{"label": "a", "algo": "ilqg", "iterations": 0}]}, "iterations must be an integer >= 1"),
+    ({"variants": [{"label": "a", "algo": "lqr", "tasks": ["peg2d"]}]}, r"tasks must list some of the SPEC's tasks"),
+    ({"variants": [{"label": "a", "algo": "lqr", "budget": 21}]}, r"budget must be an integer in \[1, 20\]"),
 ])
 def test_a_bad_spec_is_refused_in_one_line_before_any_job(change, message):
     with pytest.raises(InputError, match=message) as e:
@@ -62,6 +64,19 @@ def test_spec_settings_become_the_algorithms_config_and_jobs_their_own_directori
     assert [j.key for j in jobs] == [("reacher2d", "gmm", 0), ("reacher2d", "noprior", 0)]
     assert jobs[1].out == tmp_path / "tiny" / "reacher2d" / "noprior" / "s0"
     assert bench._slug("gym:Hopper-v5") == "gym-Hopper-v5" and bench._slug("my/file.py:Task") == "my-file.py-Task"
+
+
+def test_a_variant_may_run_on_some_tasks_to_its_own_budget(tmp_path):
+    spec = bench.parse_spec({**SPEC, "tasks": ["reacher2d", "pointmass"], "thresholds": {},
+                             "variants": [{"label": "all", "algo": "lqr"},
+                                          {"label": "few", "algo": "cem", "tasks": ["pointmass"], "budget": 8}]})
+    jobs = bench.jobs(spec, tmp_path)
+    assert [(j.key, j.budget) for j in jobs] == [(("reacher2d", "all", 0), 20), (("pointmass", "all", 0), 20),
+                                                 (("pointmass", "few", 0), 8)]
+    # the page leaves the variant out of the tasks it does not run on
+    results = [{"key": j.key, "status": "done", "rows": [{"samples": "8", "metric": "0.5"}]} for j in jobs]
+    page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))
+    assert page.count("| few |") == 1 and page.count("| all |") == 2
 
 
 def _by_hand(job, out):
@@ -174,5 +189,5 @@ def test_the_shipped_paper_specs_are_valid(name):
     spec = bench.load_spec(Path(__file__).resolve().parent.parent / "benchmarks" / "specs" / f"{name}.toml")
     assert len(spec.seeds) == 3 and spec.x == "samples"
     algos_used = {v.algo for v in spec.variants}
-    assert algos_used >= ({"lqr", "reps", "reps-pseudo", "cem", "rwr", "ilqg"} if name.endswith("1")
+    assert algos_used >= ({"lqr", "reps", "reps-pseudo", "cem", "rwr", "pilco", "ilqg"} if name.endswith("1")
                           else {"mdgps", "gps", "cem-net", "rwr-net"})

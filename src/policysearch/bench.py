@@ -18,6 +18,11 @@ A SPEC is a TOML file:
     algo = "lqr"
     settings = { samples = 5 }          # as the algorithm's --ALGO.* options (nested: tables)
     paper = { peg2d = 80 }              # optional: the paper's samples to the threshold, per task
+    [[variants]]                        # optional per variant: some of the tasks, a smaller budget
+    label = "pilco"
+    algo = "pilco"
+    tasks = ["peg2d"]
+    budget = 100
     [[variants]]                        # a planner that draws no samples (ilqg): a fixed number
     label = "ilqg"                      # of iterations, drawn as a horizontal line at its final
     algo = "ilqg"                       # metric
@@ -59,7 +64,7 @@ from policysearch.errors import InputError
 
 X_COLUMNS = ("samples", "env_steps")
 SPEC_KEYS = {"name", "tasks", "seeds", "budget", "x", "metric", "task_options", "thresholds", "variants"}
-VARIANT_KEYS = {"label", "algo", "settings", "paper", "iterations"}
+VARIANT_KEYS = {"label", "algo", "settings", "paper", "iterations", "tasks", "budget"}
 RAY_HINT = "Ray is not installed; install it with: pip install 'policysearch[ray]'"
 
 
@@ -74,6 +79,8 @@ class Variant:
     config: Any  # the algorithm's config dataclass, settings applied
     paper: dict[str, float]  # task -> the paper's samples to the threshold
     iterations: int | None = None  # a planner's fixed iterations (its x stays 0): a horizontal line
+    tasks: tuple[str, ...] | None = None  # the SPEC's tasks this variant runs on (None: all of them)
+    budget: int | None = None  # its own budget, below the SPEC's (None: the SPEC's)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,7 +230,14 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
         if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool)
                                        or iterations < 1):
             raise SpecError(f"{where}: iterations must be an integer >= 1, got {iterations!r}")
-        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}, iterations))
+        only = v.get("tasks")
+        if only is not None and (not isinstance(only, list) or not only or set(only) - set(task_ids)):
+            raise SpecError(f"{where}: tasks must list some of the SPEC's tasks ({', '.join(task_ids)}), got {only!r}")
+        own = v.get("budget")
+        if own is not None and (not isinstance(own, int) or isinstance(own, bool) or not 1 <= own <= budget):
+            raise SpecError(f"{where}: budget must be an integer in [1, {budget}] (the SPEC's budget), got {own!r}")
+        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}, iterations,
+                                None if only is None else tuple(only), own))
     labels = [v.label for v in variants]
     if len(set(labels)) != len(labels):
         raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
@@ -253,11 +267,13 @@ def jobs(spec: Spec, root: Path) -> list[Job]:
     out = []
     for task in spec.tasks:
         for v in spec.variants:
+            if v.tasks is not None and task not in v.tasks:
+                continue
             for seed in spec.seeds:
                 run_dir = Path(root) / spec.name / _slug(task) / v.label / f"s{seed}"
                 cfg = TrainConfig(task=task, task_options=spec.task_options.get(task, ()), algo=v.algo,
                                   iterations=1, seed=seed, out=run_dir, algo_config=v.config)
-                out.append(Job(task, v.label, seed, run_dir, cfg, spec.budget, spec.x, v.iterations))
+                out.append(Job(task, v.label, seed, run_dir, cfg, v.budget or spec.budget, spec.x, v.iterations))
     return out
 
 
@@ -426,6 +442,8 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
             head += [f"{spec.x} to {'<=' if th.below else '>='} {th.value:g}, median (reached)", "paper"]
         table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for v in spec.variants:
+            if v.tasks is not None and task not in v.tasks:
+                continue
             res = [by_key.get((task, v.label, s)) for s in spec.seeds]
             done = [r for r in res if r and r["status"] == "done"]
             curves = [curve(r["rows"], spec.x, spec.metric) for r in done]

@@ -269,6 +269,43 @@ class REPSPseudoConfig(REPSConfig):
 
 
 @dataclasses.dataclass(frozen=True)
+class PILCOConfig(InitialControllerConfig):
+    """`pilco`: PILCO (Deisenroth & Rasmussen 2011) on one time-varying linear controller per
+    condition, the model-based baseline of Levine & Abbeel 2014, sec. 5.1: Gaussian-process
+    dynamics fitted to every transition seen, the state distribution propagated through them
+    by moment matching, and the expected cost minimized by L-BFGS on its exact gradient
+    (docs/maths.md sec. 5.3). The paper gave it 5 rollouts per iteration."""
+
+    section: ClassVar[str] = "pilco."
+
+    samples: int = 5  # rollouts per condition per iteration (paper 3: 5, for its computational cost)
+    max_points: int = 150  # GP training points per iteration (a subset of the buffer; cost grows as its square)
+    recent_frac: float = 0.5  # share of the GP's points drawn from the newest iteration's transitions
+    buffer_points: int = 20000  # transitions kept (oldest dropped first)
+    gp_iters: int = 100  # L-BFGS steps of the hyperparameter fit (warm-started from the last)
+    policy_iters: int = 30  # L-BFGS steps on the expected cost per condition and iteration
+    noise_scale: float = 1.0  # the sampled (and predicted) action covariance: this x the initial controller's
+    # Minimize sum_t E[l_t] + risk x sd[l_t] (Deisenroth & Rasmussen 2011, sec. 2.3): > 0 shuns
+    # what the model is unsure of, < 0 seeks it out; 0 is PILCO's expected cost, which on the
+    # tasks' unbounded costs (not PILCO's saturating one) chases the GP's errors
+    risk: float = 1.0  # weight of the predicted cost's standard deviation per step (docs/design.md: 0 exploits the model on the swimmer)
+    min_state_var: float = 1e-6  # floor of the initial state covariance's diagonal
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check(self.section, self, [
+            ("samples", self.samples >= 1, ">= 1"),
+            ("max_points", self.max_points >= 2, ">= 2"),
+            ("recent_frac", 0 <= self.recent_frac <= 1, "in [0, 1]"),
+            ("buffer_points", self.buffer_points >= self.max_points, ">= max_points"),
+            ("gp_iters", self.gp_iters >= 0, ">= 0"),
+            ("policy_iters", self.policy_iters >= 0, ">= 0"),
+            ("noise_scale", self.noise_scale >= 0, ">= 0"),
+            ("min_state_var", self.min_state_var > 0, "> 0"),
+        ])
+
+
+@dataclasses.dataclass(frozen=True)
 class ILQRConfig:
     """The iLQR/iLQG planner on MuJoCo's own derivatives (`policysearch.ilqr`; docs/maths.md
     sec. 5.2). Where the papers are silent the settings are Tassa, Erez & Todorov 2012's."""

@@ -127,6 +127,8 @@ REGISTRY: dict[str, Entry] = {
               "policysearch.algos.reweight_net"),
         Entry("rwr-net", "baseline: reward-weighted regression of a neural-network policy", _config.RWRNetConfig,
               "policysearch.algos.reweight_net"),
+        Entry("pilco", "baseline: PILCO on linear controllers (Gaussian-process dynamics, moment matching, "
+              "the exact gradient of the predicted cost)", _config.PILCOConfig, "policysearch.algos.pilco"),
         Entry("ilqg", "reference planner: iLQG with the known model (MuJoCo's finite-difference derivatives), no samples",
               _config.ILQGConfig, "policysearch.algos.ilqg"),
     )
