@@ -152,3 +152,18 @@ def test_pilco_learns_pointmass_and_resumes_exactly(tmp_path):
     train(TrainConfig(iterations=1, out=tmp_path / "b", **kw))
     train(TrainConfig(iterations=3, out=tmp_path / "b", **kw))
     assert metric_columns_equal(rows, read_metrics(tmp_path / "b" / "metrics.csv"))
+
+
+@pytest.mark.parametrize("backtracking", [False, True], ids=["zoom", "backtracking"])
+def test_minimize_finds_rosenbrocks_minimum_and_never_keeps_a_non_finite_point(backtracking):
+    from policysearch import optim
+
+    rosen = lambda x: (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2  # noqa: E731
+    x, v = jax.jit(lambda x0: optim.minimize(rosen, x0, 200, backtracking))(jnp.array([-1.2, 1.0]))
+    np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-4)
+    assert float(v) < 1e-8
+    # NaN beyond x = 2: the minimum at 1.5 is found from 0 and no NaN point is returned
+    walled = lambda x: jnp.where(x[0] < 2.0, (x[0] - 1.5) ** 2 + x[1] ** 2, jnp.nan)  # noqa: E731
+    x, v = optim.minimize(walled, jnp.array([0.0, 1.0]), 50, backtracking)
+    assert np.all(np.isfinite(np.asarray(x))) and np.isfinite(float(v))
+    np.testing.assert_allclose(x, [1.5, 0.0], atol=1e-4)

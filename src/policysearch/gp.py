@@ -23,8 +23,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import tinygp
+
+from policysearch import optim
 
 JITTER = 1e-8  # added to the kernel matrix's diagonal (relative to sf^2)
 
@@ -98,25 +99,7 @@ def fit(Z: jax.Array, Y: jax.Array, start: GPParams, iters: int = 100) -> tuple[
     def loss(p):
         return jnp.sum(neg_log_likelihood(p, Z, Y) + curb(p, zs, ys)) / Z.shape[0]
 
-    opt = optax.lbfgs()
-    vg = optax.value_and_grad_from_state(loss)
-
-    def body(carry, _):
-        p, s, best, best_v = carry
-        v, g = vg(p, state=s)
-        better = jnp.isfinite(v) & (v < best_v)
-        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best)
-        best_v = jnp.where(better, v, best_v)
-        upd, s = opt.update(g, s, p, value=v, grad=g, value_fn=loss)
-        p_new = optax.apply_updates(p, upd)
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(p_new)]))
-        p_new = jax.tree.map(lambda a, b: jnp.where(finite, a, b), p_new, best)
-        return (p_new, s, best, best_v), None
-
-    (p, _, best, best_v), _ = jax.lax.scan(body, (start, opt.init(start), start, jnp.inf), None, length=iters)
-    v = loss(p)
-    better = jnp.isfinite(v) & (v < best_v)
-    params = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best)
+    params, _ = optim.minimize(loss, start, iters)
     return params, neg_log_likelihood(params, Z, Y)
 
 

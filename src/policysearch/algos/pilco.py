@@ -28,11 +28,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
-from policysearch import gp, lingauss, local_lqr
+from policysearch import gp, lingauss, local_lqr, optim
 from policysearch.algos import AlgorithmError, Curve, condition_columns, controller_curves
-from policysearch.algos.reweight import record_condition, sample_costs
+from policysearch.algos.reweight import check_trajectories, record_condition, sample_costs
 from policysearch.arrays import nanmean
 from policysearch.config import PILCOConfig
 from policysearch.lingauss import LinearGaussian
@@ -164,40 +163,18 @@ def optimize(cost, goal, model: gp.GPModel, K: jax.Array, k: jax.Array, Su: jax.
     def J(theta):
         return jnp.sum(predicted_cost(cost, goal, model, theta[0], theta[1], Su, mu0, S0, risk)[0])
 
-    # a backtracking line search on values alone: L-BFGS's first trial step is usually taken,
-    # and a value costs a quarter of a gradient here (the zoom search evaluates both)
-    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=15))
-    vg = jax.value_and_grad(J)
     theta0 = (K, k)
     J0 = J(theta0)
-
-    def body(carry, _):
-        theta, s, best, best_v = carry
-        v, g = vg(theta)
-        better = jnp.isfinite(v) & (v < best_v)
-        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), theta, best)
-        best_v = jnp.where(better, v, best_v)
-        upd, s = opt.update(g, s, theta, value=v, grad=g, value_fn=J)
-        new = optax.apply_updates(theta, upd)
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(new)]))
-        new = jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, best)
-        return (new, s, best, best_v), None
-
-    start = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
-    (theta, _, best, best_v), _ = jax.lax.scan(body, (theta0, opt.init(theta0), theta0, start), None, length=iters)
-    v = J(theta)
-    better = jnp.isfinite(v) & (v < best_v)
-    theta = jax.tree.map(lambda a, b: jnp.where(better, a, b), theta, best)
-    return theta[0], theta[1], J0, jnp.where(better, v, best_v)
+    # a backtracking line search on values alone: L-BFGS's first trial step is usually taken,
+    # and a value costs a quarter of a gradient here (the zoom search evaluates both)
+    (K, k), J1 = optim.minimize(J, theta0, iters, backtracking=True)
+    return K, k, J0, J1
 
 
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
     """One iteration from rollouts of `policy(...)`. Returns (state, metrics)."""
     conds = task.train_conditions
-    M, N = traj.diverged.shape
-    if traj.X.shape[:1] != (M,) or traj.X.shape[2:] != (task.T, task.dX) or traj.U.shape[-1] != task.dU:
-        raise ValueError(f"trajectories' X {traj.X.shape} and U {traj.U.shape} do not fit task {task.id} "
-                         f"(M={len(conds)}, T={task.T}, dX={task.dX}, dU={task.dU})")
+    M, N = check_trajectories(task, traj)
     t0 = time.perf_counter()
     goals = task.condition_goals(conds)
     out, events = {}, []

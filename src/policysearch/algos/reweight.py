@@ -131,13 +131,21 @@ def _one_condition(config: Config, task, goal, old: LinearGaussian, X, U, diverg
     return new, W, eta, "", sample_cost
 
 
+def check_trajectories(task, traj: Trajectories) -> tuple[int, int]:
+    """(M, N) of rollouts of every training condition over the task's horizon; ValueError
+    naming the shapes when they do not fit the task."""
+    M, N = traj.diverged.shape
+    if (M != len(task.train_conditions) or traj.X.shape[:1] != (M,) or traj.X.shape[2:] != (task.T, task.dX)
+            or traj.U.shape[-1] != task.dU):
+        raise ValueError(f"trajectories' X {traj.X.shape} and U {traj.U.shape} do not fit task {task.id} "
+                         f"(M={len(task.train_conditions)}, T={task.T}, dX={task.dX}, dU={task.dU})")
+    return M, N
+
+
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
     """One iteration from rollouts of `policy(...)`. Returns (state, metrics)."""
     conds = task.train_conditions
-    M, N = traj.diverged.shape
-    if traj.X.shape[:1] != (M,) or traj.X.shape[2:] != (task.T, task.dX) or traj.U.shape[-1] != task.dU:
-        raise ValueError(f"trajectories' X {traj.X.shape} and U {traj.U.shape} do not fit task {task.id} "
-                         f"(M={len(conds)}, T={task.T}, dX={task.dX}, dU={task.dU})")
+    M, N = check_trajectories(task, traj)
     key, *subs = jax.random.split(state.key, M + 1)
     goals = task.condition_goals(conds)
     t0 = time.perf_counter()
