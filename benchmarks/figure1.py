@@ -2,7 +2,7 @@
 with and without the GMM prior against REPS, REPS 20+500, CEM, RWR, PILCO and iLQG with the
 known model, on linear-Gaussian controllers), its page, and the paper's claims judged on it.
 
-    python benchmarks/figure1.py [--runs runs/bench] [--write docs/figure1.md]
+    python benchmarks/figure1.py [--runs runs/bench] [--write docs/figure1.md] [--finished-only]
 
 It runs (or reuses: a finished job is read) the SPEC's jobs through `policysearch.bench`, in
 this process; `policysearch bench benchmarks/specs/paper3-figure1.toml --out runs/bench` makes
@@ -20,6 +20,7 @@ from rich.console import Console
 from _page import emit
 
 from policysearch import bench
+from policysearch.run import read_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure1.toml"
@@ -139,19 +140,37 @@ def contradictions(spec, results) -> list[str]:
     return (["Where this sweep contradicts the paper:", ""] + out + [""]) if out else []
 
 
-def part(runs: Path, img_dir: Path, console: Console) -> list[str]:
-    """The page's markdown: the sweep's figures and tables, then the claims."""
+def finished(job: bench.Job) -> dict:
+    """The job's result when its run has its budget (or a planner its iterations), read and
+    not trained; else a result with status "not run" and no rows."""
+    path = job.out / "metrics.csv"
+    rows = read_metrics(path) if path.exists() else []
+    done = bool(rows) and (len(rows) >= job.iterations if job.iterations is not None
+                           else float(rows[-1][job.x]) >= job.budget)
+    return {"key": job.key, "status": "done" if done else "not run", "rows": rows if done else [],
+            "error": None, "seconds": 0.0}
+
+
+def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = False) -> list[str]:
+    """The page's markdown: the sweep's figures and tables, then the claims. With
+    finished_only, the jobs not finished are left out (not run) instead of run."""
     spec = bench.load_spec(SPEC)
     job_list = bench.jobs(spec, runs)
-    results = bench.execute(job_list, serial=True,
-                            progress=lambda r: console.print(f"{r['key']}: {r['status']} ({r['seconds']:.0f} s)"))
+    if finished_only:
+        results = [finished(job) for job in job_list]
+    else:
+        results = bench.execute(job_list, serial=True,
+                                progress=lambda r: console.print(f"{r['key']}: {r['status']} ({r['seconds']:.0f} s)"))
+    missing = sorted({f"{k[0]}/{k[1]}" for r in results if r["status"] != "done" for k in [r["key"]]})
     page = bench.page(spec, results, img_dir, "img")
     page[0] = "# Paper 3, Figure 1: linear-Gaussian controllers against the baselines"
     page[2:2] = [f"`policysearch bench benchmarks/specs/paper3-figure1.toml` (or `python benchmarks/figure1.py`). "
                  "`samples` counts the rollouts of every training condition together; the thresholds are the SPEC's "
                  "(peg inserted within 0.1, octopus within 0.05, swimmer past 0.5 m). iLQG draws no samples: its "
                  "line is its final plan. PILCO runs on the swimmer and the 2D pegs only, to its own smaller budget (an "
-                 "iteration takes minutes; the paper did not run it on the octopus either).", ""]
+                 "iteration takes minutes; the paper did not run it on the octopus either)."
+                 + (f" Made from the finished jobs only; not finished yet: {', '.join(missing)} (its seeds done are "
+                    "in each table)." if missing else ""), ""]
     return page + claims(spec, results)
 
 
@@ -159,10 +178,11 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "bench")
     p.add_argument("--write", metavar="PATH")
+    p.add_argument("--finished-only", action="store_true", help="leave out the jobs not finished instead of running them")
     args = p.parse_args(argv)
     console = Console()
     img = (Path(args.write).parent if args.write else ROOT / "runs" / "bench") / "img"
-    emit(part(args.runs, img, console), args.write, console)
+    emit(part(args.runs, img, console, args.finished_only), args.write, console)
 
 
 if __name__ == "__main__":

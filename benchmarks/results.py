@@ -329,6 +329,8 @@ def main(argv=None) -> None:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="where the jobs' run directories go")
     p.add_argument("--write", metavar="PATH", help="write the markdown page (docs/results.md) and its figures")
     p.add_argument("--no-trpo", action="store_true", help="leave out paper 1's part (trpo)")
+    p.add_argument("--figure1-finished-only", action="store_true",
+                   help="paper 3's Figure 1 from its finished jobs only (the others left out, not run)")
     p.add_argument("--no-figure1", action="store_true",
                    help="leave out paper 3's Figure 1 (the baselines' sweep, benchmarks/figure1.py)")
     p.add_argument("--no-known", action="store_true",
@@ -390,7 +392,7 @@ def main(argv=None) -> None:
         import figure1
 
         img = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "bench" / "img"
-        lines += figure1.part(ROOT / "runs" / "bench", img, console)
+        lines += figure1.part(ROOT / "runs" / "bench", img, console, args.figure1_finished_only)
     if not args.no_known:
         import gps_known_walker
         import push_recovery

@@ -482,10 +482,14 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
         fig.savefig(img_dir / name, dpi=110)
         plt.close(fig)
         lines += [f"## {task}", "", f"![{task}]({img_link}/{name})", ""] + table + [""]
-    failed = [r for r in results if r["status"] != "done"]
+    failed = [r for r in results if r["status"] == "failed"]
     if failed:
         lines += ["## Failed jobs", ""] + [f"- {r['key'][0]} / {r['key'][1]} / seed {r['key'][2]}: {r['error']}"
                                             for r in failed] + [""]
+    waiting = [r for r in results if r["status"] not in ("done", "failed")]  # e.g. a page made before they ran
+    if waiting:
+        lines += ["## Not run yet", "", ", ".join(f"{r['key'][0]} / {r['key'][1]} / seed {r['key'][2]}"
+                                                  for r in waiting), ""]
     return lines
 
 
