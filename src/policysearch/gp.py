@@ -109,9 +109,7 @@ def condition(params: GPParams, Z: jax.Array, Y: jax.Array) -> GPModel:
     n = Z.shape[0]
 
     def one(le, lf, ln, y):
-        sq = ((Z[:, None, :] - Z[None, :, :]) * jnp.exp(-le)) ** 2
-        K = jnp.exp(2 * lf) * jnp.exp(-0.5 * jnp.sum(sq, axis=-1))
-        K = K + (jnp.exp(2 * ln) + JITTER * jnp.exp(2 * lf)) * jnp.eye(n)
+        K = kernel(le, lf)(Z, Z) + (jnp.exp(2 * ln) + JITTER * jnp.exp(2 * lf)) * jnp.eye(n)
         L = jnp.linalg.cholesky(K)
         iK = jax.scipy.linalg.cho_solve((L, True), jnp.eye(n))
         return iK @ y, iK
@@ -123,8 +121,7 @@ def condition(params: GPParams, Z: jax.Array, Y: jax.Array) -> GPModel:
 def predict(model: GPModel, z: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The GPs' mean and latent variance at deterministic inputs z [q, D] -> ([q, E], [q, E])."""
     p = model.params
-    sq = ((z[:, None, None, :] - model.Z[None, None, :, :]) * jnp.exp(-p.log_ell)[None, :, None, :]) ** 2
-    k = jnp.exp(2 * p.log_sf)[None, :, None] * jnp.exp(-0.5 * jnp.sum(sq, axis=-1))  # [q, E, n]
+    k = jax.vmap(lambda le, lf: kernel(le, lf)(z, model.Z), out_axes=1)(p.log_ell, p.log_sf)  # [q, E, n]
     mean = jnp.einsum("qen,en->qe", k, model.beta)
     var = jnp.exp(2 * p.log_sf)[None] - jnp.einsum("qen,enm,qem->qe", k, model.iK, k)
     return mean, var
