@@ -8,7 +8,10 @@ import tempfile  # noqa: E402
 # session's own directory instead of the user's cache.
 os.environ["POLICYSEARCH_COMPILATION_CACHE"] = tempfile.mkdtemp(prefix="policysearch-xla-")
 
-import pytest
+import gc  # noqa: E402
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 import policysearch  # noqa: F401  (float64 before any JAX array is made)
 from policysearch.run import TrainConfig, train
@@ -20,3 +23,16 @@ def reacher_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reacher") / "run"
     train(TrainConfig(task="reacher2d", algo="lqr", iterations=10, seed=0, out=out))
     return out
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Each test file's compiled programs are dropped when the file is done.
+
+    XLA's CPU backend maps every compiled program's code into the process in a few memory
+    regions. Kept for the whole suite, they passed Linux's limit of 65,530 mappings per process
+    (vm.max_map_count) about 400 tests in, and the process died with a segmentation fault;
+    dropping them lets the next file reuse the regions."""
+    yield
+    jax.clear_caches()
+    gc.collect()

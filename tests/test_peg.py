@@ -137,7 +137,7 @@ def test_start_holds_the_peg_upright_above_every_slot(task):
         P = len(task.axes)
         tip, top = x[task.points_idx[:P]], x[task.points_idx[P:]]
         np.testing.assert_allclose(top - tip, np.eye(P)[-1] * peg.PEG_LENGTH, atol=1e-9)
-        assert tip[-1] > 0.3 + 0.1  # clear of the slot's top (depth 0.3)
+        assert tip[-1] > 0.3 + 0.1 - 1e-9  # 0.1 clear of the slot's top (depth 0.3), to rounding
         model, data = data_at(task, cond, cond.qpos)
         assert data.ncon == 0
 

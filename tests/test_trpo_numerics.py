@@ -18,8 +18,13 @@ def test_conjugate_gradient_matches_a_direct_solve():
     B = rng.normal(size=(12, 12))
     A = jnp.asarray(B @ B.T + 0.5 * np.eye(12))
     b = jnp.asarray(rng.normal(size=12))
-    x = trpo.conjugate_gradient(lambda v: A @ v, b, iters=50)
+    # with the stopping tolerance far below rounding, 50 steps on a 12 x 12 system are exact
+    x = trpo.conjugate_gradient(lambda v: A @ v, b, iters=50, tol=1e-28)
     np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-8, atol=1e-10)
+    # the default tolerance stops once the squared residual is below it
+    x = trpo.conjugate_gradient(lambda v: A @ v, b, iters=50)
+    assert float(jnp.sum((A @ x - b) ** 2)) <= 1e-10
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-5)
     # a few iterations give an approximation that already lowers the residual
     x3 = trpo.conjugate_gradient(lambda v: A @ v, b, iters=3)
     assert np.linalg.norm(A @ x3 - b) < np.linalg.norm(b)

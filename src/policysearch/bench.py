@@ -309,6 +309,7 @@ def run_job(job: Job) -> dict:
     """The job's run grown to its budget: iterations are added (the run resumes) by the
     latest iteration's share of `x` until the run has the budget; a finished run is read.
     Returns {"key", "status": "done" | "failed", "rows" (metrics rows), "error", "seconds"}."""
+    import jax
     from rich.console import Console
 
     import policysearch
@@ -329,6 +330,10 @@ def run_job(job: Job) -> dict:
     except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
         last = traceback.format_exception_only(type(e), e)[-1].strip()
         return {"key": job.key, "status": "failed", "rows": [], "error": last, "seconds": time.perf_counter() - t0}
+    finally:
+        # A worker runs job after job: each one's compiled programs would stay mapped in the
+        # process (a few regions each; Linux allows 65,530) and are released here instead.
+        jax.clear_caches()
 
 
 def _ray():
