@@ -62,9 +62,14 @@ def kernel(log_ell: jax.Array, log_sf: jax.Array) -> tinygp.kernels.Kernel:
     return jnp.exp(2 * log_sf) * tinygp.transforms.Linear(jnp.exp(-log_ell), tinygp.kernels.ExpSquared())
 
 
+def _diagonal(log_sf, log_sn) -> jax.Array:
+    """What the kernel matrix adds on its diagonal: the noise variance and a jitter relative to
+    the signal variance. log_sf, log_sn: [] -> []."""
+    return jnp.exp(2 * log_sn) + JITTER * jnp.exp(2 * log_sf)
+
+
 def _gp(log_ell, log_sf, log_sn, Z) -> tinygp.GaussianProcess:
-    diag = jnp.exp(2 * log_sn) + JITTER * jnp.exp(2 * log_sf)
-    return tinygp.GaussianProcess(kernel(log_ell, log_sf), Z, diag=diag)
+    return tinygp.GaussianProcess(kernel(log_ell, log_sf), Z, diag=_diagonal(log_sf, log_sn))
 
 
 def neg_log_likelihood(params: GPParams, Z: jax.Array, Y: jax.Array) -> jax.Array:
@@ -109,7 +114,7 @@ def condition(params: GPParams, Z: jax.Array, Y: jax.Array) -> GPModel:
     n = Z.shape[0]
 
     def one(le, lf, ln, y):
-        K = kernel(le, lf)(Z, Z) + (jnp.exp(2 * ln) + JITTER * jnp.exp(2 * lf)) * jnp.eye(n)
+        K = kernel(le, lf)(Z, Z) + _diagonal(lf, ln) * jnp.eye(n)
         L = jnp.linalg.cholesky(K)
         iK = jax.scipy.linalg.cho_solve((L, True), jnp.eye(n))
         return iK @ y, iK
