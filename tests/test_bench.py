@@ -84,6 +84,26 @@ def test_a_variant_may_run_on_some_tasks_to_its_own_budget(tmp_path):
     assert "| few | 0 of 1 |" in page
 
 
+def test_part_of_a_sweep_runs_and_shows_only_the_named_tasks_and_variants(tmp_path):
+    spec = bench.parse_spec({**SPEC, "tasks": ["reacher2d", "pointmass"], "thresholds": {},
+                             "variants": [{"label": "a", "algo": "lqr"}, {"label": "b", "algo": "cem"},
+                                          {"label": "c", "algo": "rwr", "tasks": ["reacher2d"]}]})
+    part = bench.select(spec, tasks=("pointmass",), variants=("c", "a"))
+    assert part.tasks == ("pointmass",) and [v.label for v in part.variants] == ["a", "c"]  # the SPEC's order
+    assert [j.key for j in bench.jobs(part, tmp_path)] == [("pointmass", "a", 0)]  # c runs on reacher2d only
+    assert bench.select(spec) == spec
+    with pytest.raises(bench.SpecError, match=r"^--variants d: not a variant of the SPEC tiny \(it has: a, b, c\)$"):
+        bench.select(spec, variants=("a", "d"))
+    with pytest.raises(bench.SpecError, match=r"^--tasks peg2d: not a task of the SPEC tiny \(it has: reacher2d, pointmass\)$"):
+        bench.select(spec, tasks=("peg2d",))
+    # a selection with no job is refused before anything runs
+    path = _toml(tmp_path, 'name = "tiny"\ntasks = ["reacher2d", "pointmass"]\nseeds = [0]\nbudget = 5\n'
+                           '[[variants]]\nlabel = "c"\nalgo = "rwr"\ntasks = ["reacher2d"]\n')
+    with pytest.raises(bench.SpecError, match="runs none of the variants c on the tasks pointmass"):
+        bench.sweep(BenchConfig(spec=path, out=tmp_path / "runs", serial=True, tasks=("pointmass",), variants=("c",)))
+    assert not (tmp_path / "runs").exists()
+
+
 def _by_hand(job, out):
     """The job's run made directly with train, to the iterations the sweep needed."""
     rows = read_metrics(job.out / "metrics.csv")

@@ -2,8 +2,11 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+SPECS = Path(__file__).resolve().parent.parent / "benchmarks" / "specs"
 
 
 def run(*args):
@@ -33,6 +36,8 @@ def test_tasks_and_algos_list_what_exists():
         (["frobnicate"], "valid commands: train, eval, render, bench, tasks, algos"),
         (["bench"], "bench needs a SPEC file: policysearch bench SPEC.toml"),
         (["bench", "no-such-spec.toml"], "no SPEC file at no-such-spec.toml"),
+        (["bench", str(SPECS / "paper3-figure1.toml"), "--tasks", "walker", "--out", "/nonexistent/x"],
+         "--tasks walker: not a task of the SPEC paper3-figure1 (it has: peg2d, peg3d, octopus, swimmer)"),
         (["train", "--task-options", "foo=1"], "valid options: T, frame_skip, wu"),
         (["train", "--task-options", "T=ten"], "task option T='ten' of reacher2d-v0 is not a valid int"),
         (["train", "--task", "peg2d", "--task-options", "T=1"], "T=1 of peg2d-v1 is out of range; allowed: >= 2"),

@@ -257,6 +257,19 @@ def load_spec(path: str | Path) -> Spec:
     return parse_spec(data, str(path))
 
 
+def select(spec: Spec, tasks: tuple[str, ...] = (), variants: tuple[str, ...] = ()) -> Spec:
+    """The SPEC cut to some of its tasks and variant labels (empty: all of them), in the
+    SPEC's order. A name the SPEC does not have is a SpecError naming the ones it has."""
+    for kind, names, have in (("task", tasks, spec.tasks), ("variant", variants, [v.label for v in spec.variants])):
+        unknown = [n for n in names if n not in have]
+        if unknown:
+            raise SpecError(f"--{kind}s {' '.join(unknown)}: not a {kind} of the SPEC {spec.name} "
+                            f"(it has: {', '.join(have)})")
+    keep_tasks = tuple(t for t in spec.tasks if not tasks or t in tasks)
+    keep = tuple(v for v in spec.variants if not variants or v.label in variants)
+    return dataclasses.replace(spec, tasks=keep_tasks, variants=keep)
+
+
 def _slug(task: str) -> str:
     """A task id as one directory name (gym:Hopper-v5 -> gym-Hopper-v5)."""
     return re.sub(r"[^A-Za-z0-9._-]+", "-", task).strip("-")
@@ -510,8 +523,11 @@ def sweep(cfg, console=None) -> list[dict]:
     ray = None if cfg.serial else _ray()
     if cfg.address is not None and not cfg.serial and ray is None:
         raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
-    spec = load_spec(cfg.spec)
+    spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants))
     job_list = jobs(spec, cfg.out)
+    if not job_list:
+        raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(cfg.variants)} on the tasks "
+                        f"{' '.join(spec.tasks)}")
     root = Path(cfg.out) / spec.name
     root.mkdir(parents=True, exist_ok=True)
     mode = "in this process" if ray is None else f"as Ray tasks ({cfg.address or 'this machine'})"

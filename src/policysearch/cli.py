@@ -215,7 +215,8 @@ def _render(args: list[str]) -> None:
 
 
 def _bench(args: list[str]) -> None:
-    """`policysearch bench SPEC [--out DIR] [--address ADDR] [--serial] [--write PATH]`."""
+    """`policysearch bench SPEC [--out DIR] [--address ADDR] [--serial] [--write PATH]
+    [--tasks T ...] [--variants LABEL ...]`."""
     from policysearch.config import BenchConfig
 
     if args and not args[0].startswith("-"):  # the SPEC, positional

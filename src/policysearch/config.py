@@ -719,6 +719,9 @@ class BenchConfig:
     address: str | None = None  # a Ray cluster ("auto", "ray://HOST:PORT"); default: this machine
     serial: bool = False  # run the jobs one after another in this process, without Ray
     write: Path | None = None  # the results page (default: OUT/NAME/results.md; figures beside it in img/)
+    # run and show only these of the SPEC's tasks / variant labels (default: all of them)
+    tasks: tuple[str, ...] = ()
+    variants: tuple[str, ...] = ()
 
     def __post_init__(self):
         _check_types("", self)
