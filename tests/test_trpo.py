@@ -116,11 +116,17 @@ def test_a_nonfinite_batch_skips_the_update_and_keeps_the_last_good_parameters()
     assert np.isfinite(float(new.ret_var)) and float(new.ret_var) > 0  # the NaN did not reach the reward scale
 
 
-def test_a_vine_longer_than_the_horizon_is_refused_in_one_line():
+def test_a_vine_longer_than_the_horizon_is_refused_in_one_line(tmp_path):
     task = tasks.make("reacher2d")
     bad = TRPOConfig(rollouts="vine", vine_horizon=task.T)
     with pytest.raises(ValueError, match=r"trpo.vine_horizon=.*horizon.*must be <= "):
         trpo.init(bad, task, jax.random.PRNGKey(0))
+    # the run names the horizon, not the memory a 100,000-step branch would need, and writes nothing
+    huge = TrainConfig(task="hopper", algo="trpo", algo_config=TRPOConfig(rollouts="vine", vine_horizon=100_000),
+                       out=tmp_path / "run")
+    with pytest.raises(ValueError, match=r"^trpo.vine_horizon=100000 needs more steps than hopper-v0's horizon"):
+        train(huge)
+    assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError, match="trpo.rollouts='tree' is not valid; allowed: single, vine"):
         TRPOConfig(rollouts="tree")
     with pytest.raises(ValueError, match="trpo.vine_actions"):

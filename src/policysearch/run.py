@@ -229,6 +229,7 @@ def train(cfg: TrainConfig, console: Console | None = None) -> Path:
     algo = algos.get(cfg.algo)
     task = tasks.make(cfg.task, cfg.task_options)
     _check_task(algo, task)
+    algo.check(cfg.algo_config, task)  # before the memory estimate, which grows with such settings
     _check_memory(algo, cfg, task)
     out = rundir.make(cfg.out)
     for name in RUN_FILES:

@@ -30,6 +30,8 @@ An algorithm is a module that defines
   comes from the sampler gets zero noise); `EVAL_SPLITS`, the condition splits that policy
   acts on (default: ("train",), as one controller per training condition);
 - optionally `X_AXIS = (column, label)`: the learning curve's x axis (default: samples);
+- optionally `check(config, task)`: settings that do not fit the task (e.g. a branch longer
+  than the horizon), raised as a one-line InputError before anything else is done with them;
 - optionally `memory_bytes(config, task) -> int`: an estimate of an iteration's peak memory
   from the sizes alone, which the runner compares with the memory available before it
   allocates anything (a run that cannot fit is refused with the estimate in the message).
@@ -168,6 +170,7 @@ class Algorithm:
         self._eval_policy: Callable[..., Any] = getattr(module, "eval_policy", module.policy)
         self.eval_splits: tuple[str, ...] = tuple(getattr(module, "EVAL_SPLITS", ("train",)))
         self.memory_bytes: Callable[..., int] | None = getattr(module, "memory_bytes", None)
+        self.check: Callable[..., None] = getattr(module, "check", lambda config, task: None)
         # the learning curve's x axis: (metrics column, label)
         self.x_axis: tuple[str, str] = tuple(getattr(module, "X_AXIS", ("samples", "samples (rollouts)")))
 
