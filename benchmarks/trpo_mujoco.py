@@ -51,8 +51,6 @@ def flag(name: str, value) -> str:
     option = name.replace("_", "-")
     if isinstance(value, bool):
         return f"--trpo.{option}" if value else f"--trpo.no-{option}"
-    if isinstance(value, str):
-        return f"--trpo.{option} {value}"
     return f"--trpo.{option} {value:g}"
 
 
