@@ -75,7 +75,10 @@ def test_moment_matching_at_a_certain_input_is_the_plain_prediction(model):
     M, V, C = gp.moment_match(model, m, jnp.zeros((3, 3)), noise=False)
     mu, var = gp.predict(model, m[None])
     np.testing.assert_allclose(M, mu[0], atol=1e-10)
-    np.testing.assert_allclose(np.diag(V), var[0], atol=1e-7)
+    # the latent variance is sf^2 - k^T iK k, a difference of nearly equal numbers here (3.5e-5 of
+    # about 35): the two formulas' rounding differ by ~1e-7, which a 1e-10 change of the fitted
+    # hyperparameters moves (measured), so the bound is relative to the variance
+    np.testing.assert_allclose(np.diag(V), var[0], rtol=1e-2, atol=1e-12)
     np.testing.assert_allclose(C, 0.0, atol=1e-12)
 
 
@@ -168,3 +171,41 @@ def test_minimize_finds_rosenbrocks_minimum_and_never_keeps_a_non_finite_point(b
     x, v = optim.minimize(walled, jnp.array([0.0, 1.0]), 50, backtracking)
     assert np.all(np.isfinite(np.asarray(x))) and np.isfinite(float(v))
     np.testing.assert_allclose(x, [1.5, 0.0], atol=1e-4)
+
+
+_GRADIENT_AT_PEG2D_SIZE = """
+import jax, jax.numpy as jnp, numpy as np
+from policysearch import gp
+from policysearch.algos import pilco
+rng = np.random.default_rng(0)
+D, E, n, T = 17, 14, 150, 3  # peg2d's sizes: [x; u] of 14 + 3, 150 GP points
+Z = rng.normal(size=(n, D))
+Y = 0.1 * np.tanh(Z[:, :E] + 0.3 * Z[:, E:E + 1]) + 0.01 * rng.normal(size=(n, E))
+params = gp.GPParams(jnp.zeros((E, D)), jnp.full(E, -1.0), jnp.full(E, -4.0))
+model = gp.condition(params, jnp.asarray(Z), jnp.asarray(Y))
+K, k = 0.1 * rng.normal(size=(T, D - E, E)), 0.1 * rng.normal(size=(T, D - E))
+Su, mu0, S0 = np.tile(0.01 * np.eye(D - E), (T, 1, 1)), 0.1 * rng.normal(size=E), 0.01 * np.eye(E)
+cost = lambda x, u, t: x @ x + 0.1 * u @ u
+J = jax.jit(lambda K, k: jnp.sum(pilco.predicted_cost(cost, None, model, K, k, jnp.asarray(Su),
+                                                        jnp.asarray(mu0), jnp.asarray(S0))[0]))
+gK, gk = jax.jit(jax.grad(J, argnums=(0, 1)))(jnp.asarray(K), jnp.asarray(k))
+dK, dk = rng.normal(size=K.shape), rng.normal(size=k.shape)
+eps = 1e-5
+fd = (J(K + eps * dK, k + eps * dk) - J(K - eps * dK, k - eps * dk)) / (2 * eps)
+print(float(fd), float(jnp.sum(gK * dK) + jnp.sum(gk * dk)))
+"""
+
+
+def test_the_predicted_costs_gradient_at_peg2d_size_finishes_and_matches_finite_differences():
+    # jaxlib 0.10.2's concurrency-optimized CPU scheduler deadlocked in this reverse pass with
+    # 150 GP points (policysearch turns it off on import); a child process, so a hang fails here
+    import subprocess
+    import sys
+
+    try:
+        out = subprocess.run([sys.executable, "-c", _GRADIENT_AT_PEG2D_SIZE], capture_output=True, text=True,
+                             timeout=240, check=True).stdout
+    except subprocess.TimeoutExpired:
+        pytest.fail("the gradient of pilco.predicted_cost at peg2d's size did not finish in 240 s")
+    fd, analytic = map(float, out.split())
+    np.testing.assert_allclose(analytic, fd, rtol=1e-4)

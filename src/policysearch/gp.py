@@ -75,7 +75,8 @@ def _gp(log_ell, log_sf, log_sn, Z) -> tinygp.GaussianProcess:
 def neg_log_likelihood(params: GPParams, Z: jax.Array, Y: jax.Array) -> jax.Array:
     """The negative log marginal likelihood of each output's GP. Z: [n, D], Y: [n, E] -> [E]."""
     one = lambda le, lf, ln, y: -_gp(le, lf, ln, Z).log_probability(y)  # noqa: E731
-    return jax.vmap(one)(params.log_ell, params.log_sf, params.log_sn, Y.T)
+    # one output at a time, not vmap: batched LAPACK deadlocked under autodiff (see `_spd_solve`)
+    return jax.lax.map(lambda a: one(*a), (params.log_ell, params.log_sf, params.log_sn, Y.T))
 
 
 def curb(params: GPParams, zs: jax.Array, ys: jax.Array, max_ell: float = 100.0, max_snr: float = 500.0,
@@ -115,11 +116,10 @@ def condition(params: GPParams, Z: jax.Array, Y: jax.Array) -> GPModel:
 
     def one(le, lf, ln, y):
         K = kernel(le, lf)(Z, Z) + _diagonal(lf, ln) * jnp.eye(n)
-        L = jnp.linalg.cholesky(K)
-        iK = jax.scipy.linalg.cho_solve((L, True), jnp.eye(n))
+        iK = _spd_solve(K, jnp.eye(n))[1]
         return iK @ y, iK
 
-    beta, iK = jax.vmap(one)(params.log_ell, params.log_sf, params.log_sn, Y.T)
+    beta, iK = jax.lax.map(lambda a: one(*a), (params.log_ell, params.log_sf, params.log_sn, Y.T))  # see `_spd_solve`
     return GPModel(params, Z, beta, iK)
 
 
@@ -130,6 +130,18 @@ def predict(model: GPModel, z: jax.Array) -> tuple[jax.Array, jax.Array]:
     mean = jnp.einsum("qen,en->qe", k, model.beta)
     var = jnp.exp(2 * p.log_sf)[None] - jnp.einsum("qen,enm,qem->qe", k, model.iK, k)
     return mean, var
+
+
+def _spd_solve(A: jax.Array, B: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
+    """(log |A|, A^{-1} B) for one symmetric positive-definite A [D, D] and B [D, k] (None: no
+    solve), by Cholesky.
+
+    The GP code calls it through `lax.map`, one matrix at a time, never on a batch: jaxlib
+    0.10.2's batched LAPACK kernels split a batch over XLA's thread pool, and inside the
+    reverse pass of PILCO's `lax.scan` that deadlocked (docs/design.md, "PILCO hangs on jax 0.10")."""
+    L = jnp.linalg.cholesky(A)
+    logdet = 2 * jnp.sum(jnp.log(jnp.diagonal(L)))
+    return logdet, None if B is None else jax.scipy.linalg.cho_solve((L, True), B)
 
 
 def moment_match(model: GPModel, m: jax.Array, S: jax.Array, noise: bool = True
@@ -156,10 +168,10 @@ def moment_match(model: GPModel, m: jax.Array, S: jax.Array, noise: bool = True
     I = jnp.eye(D)
     # the mean and the input-output covariance, every output at once
     A = S[None] + jnp.eye(D)[None] / w[:, None, :]  # [E, D, D] S + Lambda_a
-    cho = jnp.linalg.cholesky(A)
-    sol = jax.scipy.linalg.cho_solve((cho, True), jnp.broadcast_to(nu.T, (E, D, nu.shape[0])))  # [E, D, n]
+    iA = jax.lax.map(lambda a: _spd_solve(a, I)[1], A)  # [E, D, D]
+    sol = jnp.einsum("edc,nc->edn", iA, nu)  # [E, D, n] (S + Lambda_a)^{-1} nu_i
     il = jnp.sqrt(w)
-    _, logdet = jnp.linalg.slogdet(il[:, :, None] * S[None] * il[:, None, :] + I)
+    logdet = jax.lax.map(lambda b: _spd_solve(b)[0], il[:, :, None] * S[None] * il[:, None, :] + I)
     q = sf2[:, None] * jnp.exp(-0.5 * logdet[:, None] - 0.5 * jnp.einsum("nd,edn->en", nu, sol))  # [E, n]
     bq = beta * q
     M = jnp.sum(bq, axis=1)
@@ -167,9 +179,11 @@ def moment_match(model: GPModel, m: jax.Array, S: jax.Array, noise: bool = True
     # the second moments of every pair a <= b (indices are static: E is a shape)
     ia, ib = np.triu_indices(E)
     logk = 2 * p.log_sf[:, None] - 0.5 * w @ (nu**2).T  # [E, n] log k_a(z_i, m)
-    R = S[None] * (w[ia] + w[ib])[:, None, :] + I  # [P, D, D]
-    _, logdetR = jnp.linalg.slogdet(R)
-    T = jnp.linalg.solve(R, jnp.broadcast_to(S, R.shape))
+    # R = W^{-1/2} B W^{1/2} with B = W^{1/2} S W^{1/2} + I (SPD), W = Lambda_a^{-1} + Lambda_b^{-1}:
+    # |R| = |B| and R^{-1} S = W^{-1/2} B^{-1} W^{1/2} S, by Cholesky
+    sw = jnp.sqrt(w[ia] + w[ib])  # [P, D]
+    logdetR, T = jax.lax.map(lambda v: _spd_solve(v[:, None] * S * v + I, v[:, None] * S), sw)
+    T = T / sw[:, :, None]
     T = 0.5 * (T + jnp.swapaxes(T, 1, 2))  # R^{-1} S is symmetric
     y = nu[None] * w[:, None, :]  # [E, n, D] Lambda_a^{-1} nu_i
     ya, yb = y[ia], y[ib]
