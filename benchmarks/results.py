@@ -182,7 +182,8 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
         ("Insertion: the network finds the training and the test slots from joint angles and velocities alone "
          "(2D and 3D)", "peg2d and peg3d target lines above", f"peg2d: {status('peg2d')}; peg3d: {status('peg3d')}"),
         ("Only GPS locates both training and test slots; RWR eventually inserts into 1 of 4 slots in 2D",
-         "needs the baselines (RWR, CEM, REPS): not built yet", "not measured"),
+         "the baselines on the network (cem-net, rwr-net): \"Paper 3, Figure 2\" below",
+         "judged there"),
         ("Octopus arm: the network reaches the targets controlling every degree of freedom directly",
          "octopus target lines above", status("octopus")),
     ]
@@ -194,7 +195,7 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
                      "**holds**" if net >= 0.9 * ctrl else "does not hold yet"))
     rows += [
         ("Swimmer: 2.1 m with many fewer samples than CEM (2.1 m after 3000) or RWR (0.5 m after 4000)",
-         "swimmer target line above; CEM and RWR themselves need the baselines", status("swimmer")),
+         "swimmer target line above; CEM and RWR on the network: \"Paper 3, Figure 2\" below", status("swimmer")),
         ("Walker: only GPS learns walking policies that succeed consistently (5 samples per iteration, GMM prior)",
          "walker target lines above", status("walker")),
     ]
