@@ -11,31 +11,29 @@ from policysearch import bench
 from policysearch.run import TrainConfig
 
 
-def replace_section(path: Path, section: list[str], heading: str) -> None:
+def _gap(section: list[str]) -> list[str]:
+    """The blank line a section needs before the heading that follows it."""
+    return [] if section and section[-1] == "" else [""]
+
+
+def replace_section(path: Path, section: list[str], heading: str, before: str | None = None) -> None:
     """Puts `section` (its first line a heading starting with `heading`) in place of that
-    section of the markdown file at path (up to the next '## '), or at its end if it has none."""
+    section of the markdown file at path: up to the next heading of the same or a higher level
+    ('## ' ends a '## ' section, and so does '# '). A file without it gets the section just
+    before the first line starting with `before`, or at its end."""
+    level = len(heading) - len(heading.lstrip("#"))
+    ends = tuple("#" * k + " " for k in range(1, level + 1))
     lines = path.read_text().splitlines()
     start = next((i for i, line in enumerate(lines) if line.startswith(heading)), None)
     if start is None:
-        lines += [""] + section
+        at = next((i for i, line in enumerate(lines) if before and line.startswith(before)), None)
+        if at is None:
+            lines += [""] + section
+        else:
+            lines[at:at] = section + _gap(section)
     else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        lines[start:end] = section
-    path.write_text("\n".join(lines).rstrip("\n") + "\n")
-
-
-def replace_part(path: Path, part: list[str], heading: str, before: str) -> None:
-    """Puts `part` (its first line the top-level heading `heading`) in place of that part of the
-    markdown file at path (up to the next top-level '# ' heading), or, if it has none, just
-    before the first line starting with `before` (at the end if there is none)."""
-    lines = path.read_text().splitlines()
-    start = next((i for i, line in enumerate(lines) if line == heading), None)
-    if start is None:
-        at = next((i for i, line in enumerate(lines) if line.startswith(before)), len(lines))
-        lines[at:at] = part + [""]
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("# ")), len(lines))
-        lines[start:end] = part + [""]
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith(ends)), len(lines))
+        lines[start:end] = section + (_gap(section) if end < len(lines) else [])
     path.write_text("\n".join(lines).rstrip("\n") + "\n")
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from _page import emit, replace_part
+from _page import emit, replace_section
 from figure1 import sweep_results
 
 from policysearch import bench
@@ -177,7 +177,7 @@ def main(argv=None) -> None:
     img = (Path(target).parent if target else ROOT / "runs" / "bench") / "img"
     lines = part(args.runs, img, console, args.finished_only)
     if args.into:
-        replace_part(Path(args.into), lines, HEADING, before="# Paper 1")
+        replace_section(Path(args.into), lines, HEADING, before="# Paper 1")
         console.print(f"wrote its part of {args.into}")
     else:
         emit(lines, args.write, console)

@@ -232,3 +232,18 @@ def test_push_recovery_grid_and_its_judgement():
     X[1, p + window // 2, 1] = 0.5  # falls within the window
     X[2, min(task.T - 1, p + window + 5), 1] = 0.5  # falls after it
     np.testing.assert_array_equal(pr.recovered(task, X, cond), [True, False, True])
+
+
+def test_a_page_section_is_replaced_up_to_the_next_heading_of_its_level_or_inserted(tmp_path):
+    from _page import replace_section
+
+    page = tmp_path / "page.md"
+    page.write_text("# A\n\n## a1\nold\n\n## a2\nkeep\n\n# B\n\n## b1\nkeep b\n")
+    replace_section(page, ["## a2", "new a2", ""], "## a2")  # ends at '# B', a higher level
+    assert page.read_text() == "# A\n\n## a1\nold\n\n## a2\nnew a2\n\n# B\n\n## b1\nkeep b\n"
+    replace_section(page, ["# A", "whole part"], "# A")  # ends at the next '# ', past its '## '
+    assert page.read_text() == "# A\nwhole part\n\n# B\n\n## b1\nkeep b\n"
+    replace_section(page, ["# Between", "x"], "# Between", before="# B")
+    assert page.read_text() == "# A\nwhole part\n\n# Between\nx\n\n# B\n\n## b1\nkeep b\n"
+    replace_section(page, ["## last", "y"], "## last", before="# Missing")  # no such line: at the end
+    assert page.read_text().endswith("## b1\nkeep b\n\n## last\ny\n")
