@@ -66,6 +66,68 @@ def fell(rows: list[dict]) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
+def walker_falls_figure(spec, results, path: Path) -> bool:
+    """The fraction of the network's mean-action rollouts (train and test) that fell, against
+    samples: median over the finished seeds per variant, the range shaded. False: no run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    drawn = False
+    for v in spec.variants:
+        runs = _done(results, "walker", v.label)
+        if not runs:
+            continue
+        n = min(len(r) for r in runs)
+        x = np.array([float(row[spec.x]) for row in runs[0][:n]])
+        y = np.array([[np.nanmean([float(row[f"policy/{s}_fell"]) for s in ("train", "test")
+                                   if row.get(f"policy/{s}_fell") not in (None, "")] or [np.nan])
+                       for row in r[:n]] for r in runs])
+        line, = ax.plot(x, np.nanmedian(y, 0), label=v.label)
+        ax.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), color=line.get_color(), alpha=0.15)
+        drawn = True
+    if drawn:
+        ax.set_xlabel(spec.x)
+        ax.set_ylabel("network rollouts that fell")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_title("walker: falls of the network alone")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return drawn
+
+
+def walker_table(spec, results) -> list[str]:
+    """The walker's own table: its metric (the distance of the network's rollouts that stood) is
+    nan whenever every rollout fell, so the falls are given beside it, per seed, at the last
+    iteration; and the demonstration's distance (the first iteration's samples) for scale."""
+    lines = ["| variant | seeds done | network rollouts that fell (train and test), per seed | distance of those "
+             "that stood (m), per seed | sampled rollouts that fell, per seed |", "|---|---|---|---|---|"]
+    demo = []
+    for v in spec.variants:
+        runs = _done(results, "walker", v.label)
+        if not runs:
+            continue
+        demo += [float(r[0]["metric"]) for r in runs if r[0].get("metric") not in (None, "")]
+        stood = []
+        for r in runs:
+            d = [float(r[-1][f"policy/{s}_metric"]) for s in ("train", "test")
+                 if r[-1].get(f"policy/{s}_metric") not in (None, "")]
+            d = [x for x in d if np.isfinite(x)]
+            stood.append(f"{max(d):.2f}" if d else "all fell")
+        sampled = [float(r[-1].get("extra/fell") or "nan") for r in runs]
+        lines.append(f"| {v.label} | {len(runs)} of {len(spec.seeds)} | {', '.join(f'{fell(r):.0%}' for r in runs)} | "
+                     f"{', '.join(stood)} | {', '.join(f'{x:.0%}' for x in sampled)} |")
+    if len(lines) == 2:
+        return []
+    return lines + ["", f"The demonstration's controller, sampled at the first iteration, walks {np.median(demo):.2f} m "
+                        f"(median over the runs) in the episode.", ""]
+
+
 def _fmt_hit(h: float) -> str:
     return "never" if not np.isfinite(h) else f"{h:,.0f}"
 
@@ -157,6 +219,12 @@ def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = Fals
                  + (f" Made from the finished jobs only; not finished yet (any seed): {'; '.join(missing)}."
                     if missing else ""),
                  ""]
+    if "walker" in spec.tasks:  # its own table after the harness's, before the next section
+        at = page.index("## walker")
+        end = next((i for i in range(at + 1, len(page)) if page[i].startswith("## ")), len(page))
+        falls = img_dir / "paper3-figure2-walker-falls.png"
+        page[end:end] = ((["![walker falls](img/paper3-figure2-walker-falls.png)", ""]
+                          if walker_falls_figure(spec, results, falls) else []) + walker_table(spec, results))
     judged = claims(spec, results)
     if "swimmer" in spec.tasks and judged:
         from results import swimmer_reference

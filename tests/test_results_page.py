@@ -247,3 +247,23 @@ def test_a_page_section_is_replaced_up_to_the_next_heading_of_its_level_or_inser
     assert page.read_text() == "# A\nwhole part\n\n# Between\nx\n\n# B\n\n## b1\nkeep b\n"
     replace_section(page, ["## last", "y"], "## last", before="# Missing")  # no such line: at the end
     assert page.read_text().endswith("## b1\nkeep b\n\n## last\ny\n")
+
+
+def test_figure2_walker_table_gives_the_falls_and_the_standing_distance(tmp_path):
+    import figure2
+
+    from policysearch import bench
+
+    spec = bench.load_spec(figure2.SPEC)
+    stood = _fig2_rows([(40, 4.8), (80, 3.1)], fell=0.25)
+    fallen = _fig2_rows([(40, 4.7), (80, float("nan"))], fell=1.0)
+    for rows in (stood, fallen):
+        rows[0]["metric"] = rows[0]["policy/train_metric"]  # the demonstration's sampled distance
+        rows[-1]["extra/fell"] = "0.5"
+    results_ = [{"key": ("walker", "rwr-net-20", s), "status": "done", "rows": rows}
+                for s, rows in zip(spec.seeds, (stood, fallen, fallen))]
+    table = "\n".join(figure2.walker_table(spec, results_))
+    assert "| rwr-net-20 | 3 of 3 | 25%, 100%, 100% | 3.10, all fell, all fell | 50%, 50%, 50% |" in table
+    assert "walks 4.70 m (median over the runs)" in table
+    assert figure2.walker_falls_figure(spec, results_, tmp_path / "falls.png") and (tmp_path / "falls.png").exists()
+    assert figure2.walker_table(spec, []) == [] and not figure2.walker_falls_figure(spec, [], tmp_path / "none.png")

@@ -49,6 +49,7 @@ import io
 import logging
 import math
 import re
+import textwrap
 import time
 import tomllib
 import traceback
@@ -492,7 +493,7 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
         if th:
             ax.axhline(th.value, color="grey", linestyle=":", linewidth=1)
         ax.set_xlabel(spec.x)
-        ax.set_ylabel(_metric_label(task, spec))
+        ax.set_ylabel(textwrap.fill(_metric_label(task, spec), 40))  # a long task metric name on two lines
         ax.set_title(task)
         ax.legend(fontsize=8)
         fig.tight_layout()
