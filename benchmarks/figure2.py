@@ -176,11 +176,23 @@ def claims(spec, results) -> list[str]:
         found = [(label, f) for label, f in found if f]
         if found:
             steady = [label for label, f in found if np.median(f) <= 0.2]
+            guided = [(v.label, [fell(r) for r in _done(results, "walker", v.label)]) for v in spec.variants
+                      if v.algo in ("gps", "mdgps")]
+            guided = [(label, f) for label, f in guided if f]
+            walks = [label for label, f in guided if np.median(f) <= 0.2]
+            if steady:
+                verdict = f"does not hold ({', '.join(steady)} stand)"
+            elif not guided:
+                verdict = ("the baselines' half holds (every one falls in more than 20%); GPS's own walker jobs of "
+                           "this sweep are not finished")
+            elif walks:
+                verdict = f"holds ({', '.join(walks)} stand; every baseline falls in more than 20%)"
+            else:
+                verdict = ("does not hold: every baseline falls in more than 20%, and so does GPS ("
+                           + ", ".join(f"{label} {np.median(f):.0%}" for label, f in guided) + ")")
             rows.append(("walker: only GPS learns walking policies that succeed consistently",
                          "; ".join(f"{label}: {np.median(f):.0%} of the network's rollouts fell at the end (median "
-                                   f"of {len(f)} seeds)" for label, f in found),
-                         "holds (every baseline falls in more than 20%)" if not steady
-                         else f"does not hold ({', '.join(steady)} stand)"))
+                                   f"of {len(f)} seeds)" for label, f in found), verdict))
     if not rows:
         return []
     lines = ["### Paper 3's statements about the network baselines, judged on this sweep", "",

@@ -198,7 +198,12 @@ def test_figure2_claims_are_judged_from_the_sweep():
     assert "rwr-net-100: best 0.40 m within 4,000 samples" in lines and "0.5 m reached after: never (0 of 3" in lines
     assert "rwr-net-20: training slots 1, 1, 1, test slots 0, 0, 0" in lines and "| holds (no baseline" in lines
     assert "RWR's most training slots in any seed: 1 (paper: 1)" in lines
-    assert "cem-net-20: 50% of the network's rollouts fell" in lines and "holds (every baseline falls" in lines
+    assert "cem-net-20: 50% of the network's rollouts fell" in lines
+    assert "the baselines' half holds (every one falls in more than 20%); GPS's own walker jobs" in lines
+    for fell_gps, verdict in ((0.1, "holds (mdgps-5 stand; every baseline falls"), (1.0, "and so does GPS (mdgps-5 100%)")):
+        with_gps = results_ + [{"key": ("walker", "mdgps-5", s), "status": "done",
+                                "rows": _fig2_rows([(40, 1.0)], fell=fell_gps)} for s in spec.seeds]
+        assert verdict in "\n".join(figure2.claims(spec, with_gps))
     # a baseline that finds 3 of 4 training and test slots, and one that stands, turn the verdicts
     found = ([IN, IN, IN, OUT], [IN, IN, IN, OUT])
     results_ += [{"key": ("peg2d", "cem-net-100", s), "status": "done",
