@@ -59,11 +59,21 @@ def slots(rows: list[dict], split: str, within: float = 0.1) -> int:
     return best
 
 
+def _row_fell(row: dict) -> float:
+    """The fraction of the network's rollouts (train and test) that fell in one metrics row."""
+    vals = [float(row[f"policy/{s}_fell"]) for s in ("train", "test") if row.get(f"policy/{s}_fell") not in (None, "")]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
 def fell(rows: list[dict]) -> float:
     """The fraction of the network's rollouts (train and test) that fell at the last iteration."""
-    vals = [float(rows[-1][f"policy/{s}_fell"]) for s in ("train", "test")
-            if rows[-1].get(f"policy/{s}_fell") not in (None, "")]
-    return float(np.mean(vals)) if vals else float("nan")
+    return _row_fell(rows[-1])
+
+
+def _walker_falls(results, variants) -> list[tuple[str, list[float]]]:
+    """(label, `fell` per finished seed) of the variants with a finished walker run."""
+    found = [(v.label, [fell(r) for r in _done(results, "walker", v.label)]) for v in variants]
+    return [(label, f) for label, f in found if f]
 
 
 def walker_falls_figure(spec, results, path: Path) -> bool:
@@ -82,9 +92,7 @@ def walker_falls_figure(spec, results, path: Path) -> bool:
             continue
         n = min(len(r) for r in runs)
         x = np.array([float(row[spec.x]) for row in runs[0][:n]])
-        y = np.array([[np.nanmean([float(row[f"policy/{s}_fell"]) for s in ("train", "test")
-                                   if row.get(f"policy/{s}_fell") not in (None, "")] or [np.nan])
-                       for row in r[:n]] for r in runs])
+        y = np.array([[_row_fell(row) for row in r[:n]] for r in runs])
         line, = ax.plot(x, np.nanmedian(y, 0), label=v.label)
         ax.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), color=line.get_color(), alpha=0.15)
         drawn = True
@@ -172,13 +180,10 @@ def claims(spec, results) -> list[str]:
                          ("holds (no baseline finds 3 of 4 of both)" if not both
                           else f"does not hold ({', '.join(both)})") + rwr_note))
     if "walker" in spec.tasks:
-        found = [(v.label, [fell(r) for r in _done(results, "walker", v.label)]) for v in baselines]
-        found = [(label, f) for label, f in found if f]
+        found = _walker_falls(results, baselines)
         if found:
             steady = [label for label, f in found if np.median(f) <= 0.2]
-            guided = [(v.label, [fell(r) for r in _done(results, "walker", v.label)]) for v in spec.variants
-                      if v.algo in ("gps", "mdgps")]
-            guided = [(label, f) for label, f in guided if f]
+            guided = _walker_falls(results, [v for v in spec.variants if v.algo in ("gps", "mdgps")])
             walks = [label for label, f in guided if np.median(f) <= 0.2]
             if steady:
                 verdict = f"does not hold ({', '.join(steady)} stand)"
