@@ -132,16 +132,15 @@ def predict(model: GPModel, z: jax.Array) -> tuple[jax.Array, jax.Array]:
     return mean, var
 
 
-def _spd_solve(A: jax.Array, B: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
-    """(log |A|, A^{-1} B) for one symmetric positive-definite A [D, D] and B [D, k] (None: no
-    solve), by Cholesky.
+def _spd_solve(A: jax.Array, B: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(log |A|, A^{-1} B) for one symmetric positive-definite A [D, D] and B [D, k], by Cholesky.
 
     The GP code calls it through `lax.map`, one matrix at a time, never on a batch: jaxlib
     0.10.2's batched LAPACK kernels split a batch over XLA's thread pool, and inside the
     reverse pass of PILCO's `lax.scan` that deadlocked (docs/design.md, "PILCO hangs on jax 0.10")."""
     L = jnp.linalg.cholesky(A)
     logdet = 2 * jnp.sum(jnp.log(jnp.diagonal(L)))
-    return logdet, None if B is None else jax.scipy.linalg.cho_solve((L, True), B)
+    return logdet, jax.scipy.linalg.cho_solve((L, True), B)
 
 
 def moment_match(model: GPModel, m: jax.Array, S: jax.Array, noise: bool = True
@@ -168,10 +167,9 @@ def moment_match(model: GPModel, m: jax.Array, S: jax.Array, noise: bool = True
     I = jnp.eye(D)
     # the mean and the input-output covariance, every output at once
     A = S[None] + jnp.eye(D)[None] / w[:, None, :]  # [E, D, D] S + Lambda_a
-    iA = jax.lax.map(lambda a: _spd_solve(a, I)[1], A)  # [E, D, D]
+    logdetA, iA = jax.lax.map(lambda a: _spd_solve(a, I), A)  # [E], [E, D, D]
     sol = jnp.einsum("edc,nc->edn", iA, nu)  # [E, D, n] (S + Lambda_a)^{-1} nu_i
-    il = jnp.sqrt(w)
-    logdet = jax.lax.map(lambda b: _spd_solve(b)[0], il[:, :, None] * S[None] * il[:, None, :] + I)
+    logdet = logdetA + jnp.sum(jnp.log(w), axis=1)  # log|S Lambda_a^{-1} + I| = log|S + Lambda_a| - log|Lambda_a|
     q = sf2[:, None] * jnp.exp(-0.5 * logdet[:, None] - 0.5 * jnp.einsum("nd,edn->en", nu, sol))  # [E, n]
     bq = beta * q
     M = jnp.sum(bq, axis=1)
