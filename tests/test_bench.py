@@ -1,6 +1,7 @@
 """`policysearch bench`: the SPEC's checks, jobs equal to runs by hand (in-process and as Ray
 tasks), a restarted sweep that redoes nothing, a failed job recorded, and the results page."""
 
+import dataclasses
 import os
 
 import numpy as np
@@ -92,6 +93,11 @@ def test_part_of_a_sweep_runs_and_shows_only_the_named_tasks_and_variants(tmp_pa
     assert part.tasks == ("pointmass",) and [v.label for v in part.variants] == ["a", "c"]  # the SPEC's order
     assert [j.key for j in bench.jobs(part, tmp_path)] == [("pointmass", "a", 0)]  # c runs on reacher2d only
     assert bench.select(spec) == spec
+    by_seed = bench.select(dataclasses.replace(spec, seeds=(0, 1, 2)), variants=("a",), seeds=(2, 0))
+    assert [j.key for j in bench.jobs(by_seed, tmp_path)] == [("reacher2d", "a", 0), ("reacher2d", "a", 2),
+                                                              ("pointmass", "a", 0), ("pointmass", "a", 2)]
+    with pytest.raises(bench.SpecError, match=r"^--seeds 5: not a seed of the SPEC tiny \(it has: 0\)$"):
+        bench.select(spec, seeds=(5,))
     with pytest.raises(bench.SpecError, match=r"^--variants d: not a variant of the SPEC tiny \(it has: a, b, c\)$"):
         bench.select(spec, variants=("a", "d"))
     with pytest.raises(bench.SpecError, match=r"^--tasks peg2d: not a task of the SPEC tiny \(it has: reacher2d, pointmass\)$"):

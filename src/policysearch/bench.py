@@ -258,17 +258,22 @@ def load_spec(path: str | Path) -> Spec:
     return parse_spec(data, str(path))
 
 
-def select(spec: Spec, tasks: tuple[str, ...] = (), variants: tuple[str, ...] = ()) -> Spec:
-    """The SPEC cut to some of its tasks and variant labels (empty: all of them), in the
-    SPEC's order. A name the SPEC does not have is a SpecError naming the ones it has."""
-    for kind, names, have in (("task", tasks, spec.tasks), ("variant", variants, [v.label for v in spec.variants])):
-        unknown = [n for n in names if n not in have]
+def select(spec: Spec, tasks: tuple[str, ...] = (), variants: tuple[str, ...] = (),
+           seeds: tuple[int, ...] = ()) -> Spec:
+    """The SPEC cut to some of its tasks, variant labels and seeds (empty: all of them), in the
+    SPEC's order. A name or seed the SPEC does not have is a SpecError naming the ones it has.
+    Cutting by seed lets one sweep be shared by several processes or machines without
+    touching the SPEC (each job's directory is the same either way)."""
+    for kind, names, have in (("task", tasks, spec.tasks), ("variant", variants, [v.label for v in spec.variants]),
+                              ("seed", seeds, spec.seeds)):
+        unknown = [str(n) for n in names if n not in have]
         if unknown:
             raise SpecError(f"--{kind}s {' '.join(unknown)}: not a {kind} of the SPEC {spec.name} "
-                            f"(it has: {', '.join(have)})")
+                            f"(it has: {', '.join(map(str, have))})")
     keep_tasks = tuple(t for t in spec.tasks if not tasks or t in tasks)
     keep = tuple(v for v in spec.variants if not variants or v.label in variants)
-    return dataclasses.replace(spec, tasks=keep_tasks, variants=keep)
+    keep_seeds = tuple(s for s in spec.seeds if not seeds or s in seeds)
+    return dataclasses.replace(spec, tasks=keep_tasks, variants=keep, seeds=keep_seeds)
 
 
 def _slug(task: str) -> str:
@@ -524,7 +529,7 @@ def sweep(cfg, console=None) -> list[dict]:
     ray = None if cfg.serial else _ray()
     if cfg.address is not None and not cfg.serial and ray is None:
         raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
-    spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants))
+    spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants), tuple(cfg.seeds))
     job_list = jobs(spec, cfg.out)
     if not job_list:
         raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(cfg.variants)} on the tasks "

@@ -216,7 +216,7 @@ def _render(args: list[str]) -> None:
 
 def _bench(args: list[str]) -> None:
     """`policysearch bench SPEC [--out DIR] [--address ADDR] [--serial] [--write PATH]
-    [--tasks T ...] [--variants LABEL ...]`."""
+    [--tasks T ...] [--variants LABEL ...] [--seeds S ...]`."""
     from policysearch.config import BenchConfig
 
     if args and not args[0].startswith("-"):  # the SPEC, positional

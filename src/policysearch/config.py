@@ -722,6 +722,7 @@ class BenchConfig:
     # run and show only these of the SPEC's tasks / variant labels (default: all of them)
     tasks: tuple[str, ...] = ()
     variants: tuple[str, ...] = ()
+    seeds: tuple[int, ...] = ()  # run and show only these of the SPEC's seeds (default: all of them)
 
     def __post_init__(self):
         _check_types("", self)
