@@ -218,3 +218,59 @@ def test_flags_of_another_algorithm_are_refused(tmp_path):
     r = subprocess.run([sys.executable, "-m", "policysearch.cli", "train", "--mdgps.traj.samples", "3", "--algo",
                         "mdgps", "--out", str(tmp_path / "y")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "unknown option --mdgps.traj.samples" in r.stderr  # samples is mdgps.samples only
+
+
+def test_the_sample_buffer_keeps_the_last_iterations_newest_first_and_feeds_the_fit():
+    """policy_buffer B: the fit sees this iteration's samples and the B - 1 before (an empty slot
+    or an unusable condition weighs 0); with B = 1 it is this iteration's alone."""
+    from policysearch import guided
+
+    M, N, T, dX = 2, 3, 4, 5
+    batches = [jnp.full((M, N, T, dX), float(i)) for i in range(4)]
+    buf = guided.init_buffer(3, M, N, T, dX)
+    ok = jnp.array([True, False])
+    X, use = guided.with_buffer(buf, batches[0], ok)
+    assert X.shape == (M, 3 * N, T, dX) and use.shape == (M, 3 * N)
+    np.testing.assert_array_equal(use, [[True] * N + [False] * 2 * N, [False] * 3 * N])  # empty slots
+    for b in batches:
+        buf = guided.push_buffer(buf, b, jnp.array([True, True]))
+    np.testing.assert_array_equal(buf.X[:, 0, 0, 0, 0], [3.0, 2.0])  # newest first, the oldest dropped
+    X, use = guided.with_buffer(buf, batches[0], jnp.array([True, True]))
+    np.testing.assert_array_equal(X[0, :, 0, 0], [0.0] * N + [3.0] * N + [2.0] * N)
+    assert bool(use.all())
+    # B = 1 holds nothing and the fit's input is this iteration's
+    one = guided.init_buffer(1, M, N, T, dX)
+    assert guided.push_buffer(one, batches[1], ok).X.shape[0] == 0
+    X1, use1 = guided.with_buffer(one, batches[1], ok)
+    np.testing.assert_array_equal(X1, batches[1])
+    np.testing.assert_array_equal(use1, np.broadcast_to(np.asarray(ok)[:, None], (M, N)))
+    with pytest.raises(ValueError, match=r"the sample buffer holds \[M, N, T, dX\] = \[2, 3, 4, 5\] per iteration"):
+        guided.with_buffer(buf, jnp.zeros((M, N + 1, T, dX)), ok)
+
+
+def test_a_fit_with_the_buffer_equals_the_fit_on_all_the_samples_together():
+    """mdgps with policy_buffer 2: the second iteration's S-step is the fit on both iterations'
+    samples toward the new controllers (the same network, to rounding)."""
+    from policysearch import guided, tasks
+    from policysearch.sampler import LockstepSampler
+
+    task = tasks.make("pointmass")
+    cfg = mdgps.Config(policy=pol.PolicyConfig(steps=50), policy_buffer=2, sample="controllers")
+    state = mdgps.init(cfg, task, jax.random.PRNGKey(0))
+    sampler = LockstepSampler()
+    first = sampler.sample(task, mdgps.policy(cfg, state, task), task.train_conditions, cfg.samples, jax.random.PRNGKey(1))
+    state, _ = mdgps.step(cfg, task, state, first)
+    np.testing.assert_array_equal(state.buffer.X[0], first.X)
+    second = sampler.sample(task, mdgps.policy(cfg, state, task), task.train_conditions, cfg.samples, jax.random.PRNGKey(2))
+    new, _ = mdgps.step(cfg, task, state, second)
+    np.testing.assert_array_equal(new.buffer.X[0], second.X)
+    # the same fit by hand: both iterations' samples, toward the new controllers
+    _, _, k_fit, _ = jax.random.split(state.key, 4)
+    X_all = jnp.concatenate([jnp.asarray(second.X), jnp.asarray(first.X)], axis=1)
+    use = jnp.ones(X_all.shape[:2], bool)
+    params, *_ = guided.fit_policy(cfg.policy, task.observation, state.policy, state.opt_state, new.traj.ctrl,
+                                   X_all, use, k_fit)
+    for a, b in zip(jax.tree.leaves(new.policy), jax.tree.leaves(params)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match=r"mdgps.policy_buffer=0 is out of range"):
+        mdgps.Config(policy_buffer=0)

@@ -409,6 +409,10 @@ class MDGPSConfig:
     # then labels the states the network itself visits, which keeps it from drifting off the
     # controllers' states in closed loop (docs/design.md, "Sampling the network").
     sample: Literal["controllers", "policy"] = "policy"
+    # The S-step fits the samples of the last policy_buffer iterations, this one's included,
+    # all toward the current controllers (1: this iteration's only, the paper's). The walker's
+    # network needs more rollouts than one iteration has (docs/design.md, "Walker").
+    policy_buffer: int = 1
 
     def __post_init__(self):
         _check_types("mdgps.", self)
@@ -416,6 +420,7 @@ class MDGPSConfig:
             ("samples", self.samples >= 2, ">= 2"),
             ("init_policy_std", self.init_policy_std > 0, "> 0"),
             ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
+            ("policy_buffer", self.policy_buffer >= 1, ">= 1 (iterations, this one included)"),
         ])
         _choice("mdgps.", self, "step_rule", ("classic", "policy"))
         _choice("mdgps.", self, "sample", ("controllers", "policy"))
@@ -440,6 +445,10 @@ class GPSConfig:
     # Penalty on the policy's entropy, as a fraction of the KL's curvature: sigma^2 =
     # (1 - entropy_penalty) / mean precision (paper sec. 4: speeds convergence; 0: none)
     entropy_penalty: float = 0.0
+    # The S-step fits the samples of the last policy_buffer iterations, this one's included,
+    # all toward the current controllers (1: this iteration's only, the paper's). The walker's
+    # network needs more rollouts than one iteration has (docs/design.md, "Walker").
+    policy_buffer: int = 1
 
     def __post_init__(self):
         _check_types("gps.", self)
@@ -451,6 +460,7 @@ class GPSConfig:
             ("init_lambda", self.init_lambda > 0, "> 0 (the policy fit is weighted by lambda)"),
             ("max_lambda", self.max_lambda >= self.init_lambda, ">= init_lambda"),
             ("entropy_penalty", 0 <= self.entropy_penalty < 1, "in [0, 1)"),
+            ("policy_buffer", self.policy_buffer >= 1, ">= 1 (iterations, this one included)"),
         ])
 
 

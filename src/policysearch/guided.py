@@ -9,6 +9,8 @@ Algorithm 1) call these; neither calls the other.
 - `linearize_all`: the policy as one linear-Gaussian controller per condition;
 - `policy_kl`: E_x KL(pi_theta(u|o(x)) || p_i(u|x)) at the sampled states, per condition and step;
 - `keep_finite_fit`: accept a fit only when it is finite (else keep the last good network);
+- `SampleBuffer`, `init_buffer`, `with_buffer`, `push_buffer`: the earlier iterations' samples
+  that the fit may also use (`policy_buffer` of `mdgps` and `gps`);
 - `evaluate`, `policy_columns`, `policy_headline`, `policy_curves`: the network alone on the
   training and the test conditions, as metrics, columns and curves.
 """
@@ -20,6 +22,8 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from typing import NamedTuple
 
 from policysearch import local_lqr
 from policysearch import policy as pol
@@ -72,16 +76,18 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     sigma^2 = (1 - entropy_penalty) / diag(weighted mean of P). That is KL(pi || p_i) weighted
     by w, with the policy's entropy penalized by entropy_penalty (in [0, 1)) per unit weight.
 
-    Conditions with use [M] False are left out; weight [M, T] (None: all 1) is normalized
+    Conditions with use [M] False (or rollouts with use [M, N] False) are left out; weight [M, T]
+    (None: all 1) is normalized
     to mean 1 over the points used. Returns (params, opt_state, loss before, loss after).
     """
     M, N, T, _ = X.shape
+    use = jnp.broadcast_to(use[:, None], (M, N)) if use.ndim == 1 else use  # [M, N]
     mu, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
     dU = mu.shape[-1]
     prec = jnp.broadcast_to(P[:, None], (M, N) + P.shape[1:]).reshape(-1, dU, dU)
     obs = observe(X).reshape(M * N * T, -1)
     w = jnp.ones((M, T), X.dtype) if weight is None else jnp.asarray(weight, X.dtype)
-    w = jnp.broadcast_to(w[:, None, :], (M, N, T)) * use.astype(X.dtype)[:, None, None]
+    w = jnp.broadcast_to(w[:, None, :], (M, N, T)) * use.astype(X.dtype)[:, :, None]
     mean_used = jnp.sum(w) / jnp.maximum(jnp.sum(w > 0), 1)
     w = w / jnp.maximum(mean_used, 1e-300)
     w = w.reshape(-1)
@@ -128,6 +134,47 @@ def start_step(config: pol.PolicyConfig, task, iteration: int, params, opt_state
         params, opt_state, _, _ = fit_policy(config, task.observation, params, opt_state, ctrl, X, ok, key, weight,
                                              entropy_penalty)
     return X, ok, params, opt_state
+
+
+class SampleBuffer(NamedTuple):
+    """The sampled states of the iterations before this one, newest first (part of a state
+    pytree, so it is checkpointed): X [B-1, M, N, T, dX]; ok [B-1, M] whether that iteration's
+    condition was usable (False also marks a slot not filled yet). B = 1 keeps nothing."""
+
+    X: jax.Array
+    ok: jax.Array
+
+
+def init_buffer(iterations: int, M: int, N: int, T: int, dX: int) -> SampleBuffer:
+    """An empty buffer for a fit on the samples of the last `iterations` iterations (>= 1)."""
+    return SampleBuffer(jnp.zeros((iterations - 1, M, N, T, dX)), jnp.zeros((iterations - 1, M), bool))
+
+
+def with_buffer(buf: SampleBuffer, X: jax.Array, ok: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """This iteration's samples X [M, N, T, dX] (conditions ok [M]) and the buffer's, as one
+    set for `fit_policy`: X [M, B N, T, dX] and use [M, B N]. Raises ValueError when the
+    buffer's rollouts per condition are not this iteration's."""
+    M, N = X.shape[:2]
+    use = jnp.broadcast_to(ok[:, None], (M, N))
+    if buf.X.shape[0] == 0:
+        return X, use
+    if buf.X.shape[1:] != X.shape:
+        raise ValueError(f"the sample buffer holds [M, N, T, dX] = {list(buf.X.shape[1:])} per iteration, "
+                         f"this iteration's samples are {list(X.shape)}")
+    past_use = jnp.broadcast_to(buf.ok[:, :, None], buf.X.shape[:3])  # [B-1, M, N]
+    X_all = jnp.concatenate([X[None], buf.X], axis=0)  # [B, M, N, T, dX]
+    use_all = jnp.concatenate([use[None], past_use], axis=0)
+    B = X_all.shape[0]
+    return (jnp.moveaxis(X_all, 0, 1).reshape(M, B * N, *X.shape[2:]),
+            jnp.moveaxis(use_all, 0, 1).reshape(M, B * N))
+
+
+def push_buffer(buf: SampleBuffer, X: jax.Array, ok: jax.Array) -> SampleBuffer:
+    """The buffer with this iteration's samples in front and its oldest iteration dropped."""
+    if buf.X.shape[0] == 0:
+        return buf
+    return SampleBuffer(jnp.concatenate([X[None], buf.X[:-1]], axis=0),
+                        jnp.concatenate([ok[None], buf.ok[:-1]], axis=0))
 
 
 def keep_finite_fit(old, new) -> tuple[tuple, list[str]]:

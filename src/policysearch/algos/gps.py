@@ -58,6 +58,7 @@ class State(NamedTuple):
     policy: pol.PolicyParams
     opt_state: tuple  # Adam's state for policy.net
     lam: jax.Array  # [M, T] the multipliers lambda_{i,t}
+    buffer: guided.SampleBuffer  # earlier iterations' samples for the fit (policy_buffer - 1 of them)
 
 
 def init(config: Config, task, key: jax.Array) -> State:
@@ -65,8 +66,9 @@ def init(config: Config, task, key: jax.Array) -> State:
     traj = local_lqr.init(config.traj, task)
     params = pol.init(config.policy, task.dO, task.dU, k_pol, config.init_policy_std)
     lam = np.full((len(task.train_conditions), task.T), config.init_lambda)
+    buffer = guided.init_buffer(config.policy_buffer, len(task.train_conditions), config.samples, task.T, task.dX)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), traj, params,
-                 pol.optimizer(config.policy).init(params.net), jnp.asarray(lam))
+                 pol.optimizer(config.policy).init(params.net), jnp.asarray(lam), buffer)
 
 
 def policy(config: Config, state: State, task) -> LinearGaussianPolicy:
@@ -111,7 +113,8 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
                                 known=known)
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
-    fit = guided.fit_policy(config.policy, observe, params, opt_state, ts.ctrl, X, ok, k_fit, state.lam,
+    X_fit, use_fit = guided.with_buffer(state.buffer, X, ok)
+    fit = guided.fit_policy(config.policy, observe, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit, state.lam,
                             config.entropy_penalty)
     events, before, after = [], float("nan"), float("nan")  # nan: nothing to fit
     if bool(ok.any()):
@@ -136,7 +139,7 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
         "time/update_s": t2 - t1, "time/policy_s": (t1 - t0) + (t3 - t2),
     })
     state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + M * N * task.T, ts,
-                  params, opt_state, lam)
+                  params, opt_state, lam, guided.push_buffer(state.buffer, X, ok))
     return state, metrics
 
 
@@ -148,7 +151,10 @@ def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
 def memory_bytes(config: Config, task) -> int:
     """An iteration's peak memory, estimated from the sizes (as mdgps's)."""
     per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
-    return local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
+    core = local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
+    # the buffer's states and the fit's targets at them (policy_buffer - 1 earlier iterations)
+    past = (config.policy_buffer - 1) * len(task.train_conditions) * config.samples * task.T
+    return core + past * (8 * task.dX + per_step)
 
 
 def columns(config: Config, task) -> list[str]:

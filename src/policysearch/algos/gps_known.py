@@ -53,6 +53,7 @@ class State(NamedTuple):
     policy: object  # policy.PolicyParams
     opt_state: tuple
     lam: jax.Array  # [M, T]
+    buffer: object  # guided.SampleBuffer
     model_steps: jax.Array  # [] int, control steps simulated in the model (not samples)
 
 

@@ -52,14 +52,16 @@ class State(NamedTuple):
     traj: local_lqr.TrajState  # controllers, their local models and GMM buffers
     policy: pol.PolicyParams
     opt_state: tuple  # Adam's state for policy.net
+    buffer: guided.SampleBuffer  # earlier iterations' samples for the fit (policy_buffer - 1 of them)
 
 
 def init(config: Config, task, key: jax.Array) -> State:
     k_pol, key = jax.random.split(jnp.asarray(key, jnp.uint32))
     traj = local_lqr.init(config.traj, task)
     params = pol.init(config.policy, task.dO, task.dU, k_pol, config.init_policy_std)
+    buffer = guided.init_buffer(config.policy_buffer, len(task.train_conditions), config.samples, task.T, task.dX)
     return State(jnp.asarray(0), key, jnp.asarray(0), jnp.asarray(0), traj, params,
-                 pol.optimizer(config.policy).init(params.net))
+                 pol.optimizer(config.policy).init(params.net), buffer)
 
 
 def on_policy(config: Config, state: State) -> bool:
@@ -108,7 +110,8 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
     # S-step on every condition's samples toward its (new, or fallen-back) controller.
-    fit = guided.fit_policy(config.policy, task.observation, params, opt_state, ts.ctrl, X, ok, k_fit)
+    X_fit, use_fit = guided.with_buffer(state.buffer, X, ok)  # and the last policy_buffer - 1 iterations'
+    fit = guided.fit_policy(config.policy, task.observation, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit)
     events, before, after = [], float("nan"), float("nan")  # nan: nothing to fit
     if bool(ok.any()):
         (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
@@ -119,7 +122,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     metrics.update({"policy/loss_before": before, "policy/loss_after": after,
                     "time/update_s": t2 - t1, "time/policy_s": (t1 - t0) + (t3 - t2)})
     state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + M * N * task.T, ts,
-                  params, opt_state)
+                  params, opt_state, guided.push_buffer(state.buffer, X, ok))
     return state, metrics
 
 
@@ -133,7 +136,10 @@ def memory_bytes(config: Config, task) -> int:
     plus the policy fit's targets per sample step (observation, action, precision) and the
     network's evaluation rollouts."""
     per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
-    return local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
+    core = local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
+    # the buffer's states and the fit's targets at them (policy_buffer - 1 earlier iterations)
+    past = (config.policy_buffer - 1) * len(task.train_conditions) * config.samples * task.T
+    return core + past * (8 * task.dX + per_step)
 
 
 def columns(config: Config, task) -> list[str]:
