@@ -274,3 +274,37 @@ def test_a_fit_with_the_buffer_equals_the_fit_on_all_the_samples_together():
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
     with pytest.raises(ValueError, match=r"mdgps.policy_buffer=0 is out of range"):
         mdgps.Config(policy_buffer=0)
+
+
+def test_uniform_weighting_weighs_every_point_alike_and_keeps_the_noise_from_the_precisions():
+    """policy.weighting "uniform": the regression's P is the precisions' mean (tr P / dU) I.
+    Where every P is already c I that is the precision weighting itself; elsewhere the fit
+    differs, and the noise is the precision weighting's in both."""
+    from policysearch import guided
+    from policysearch.lingauss import from_covariance
+
+    M, N, T, dX, dU = 1, 4, 3, 2, 2
+    X = jax.random.normal(jax.random.PRNGKey(0), (M, N, T, dX))
+    K = jnp.broadcast_to(jnp.array([[1.0, -0.5], [0.3, 0.8]]), (M, T, dU, dX))
+    k = jnp.zeros((M, T, dU))
+    use = jnp.ones((M,), bool)
+
+    def fits(S):
+        ctrl = jax.vmap(from_covariance)(K, k, jnp.broadcast_to(S, (M, T, dU, dU)))
+        out = []
+        for weighting in ("precision", "uniform"):
+            cfg = pol.PolicyConfig(width=8, depth=1, steps=30, weighting=weighting)
+            params = pol.init(cfg, dX, dU, jax.random.PRNGKey(1))
+            out.append(guided.fit_policy(cfg, lambda x: x, params, pol.optimizer(cfg).init(params.net), ctrl, X, use,
+                                         jax.random.PRNGKey(2))[0])
+        return out
+
+    same_p, same_u = fits(0.25 * jnp.eye(dU))
+    for a, b in zip(jax.tree.leaves(same_p), jax.tree.leaves(same_u)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    aniso_p, aniso_u = fits(jnp.diag(jnp.array([1.0, 0.01])))
+    assert not np.allclose(aniso_p.net.layers[-1].weight, aniso_u.net.layers[-1].weight)
+    np.testing.assert_allclose(aniso_u.std, aniso_p.std, rtol=1e-12)
+    np.testing.assert_allclose(aniso_u.std, [1.0, 0.1], rtol=1e-9)
+    with pytest.raises(ValueError, match="policy.weighting='kl' is not valid"):
+        pol.PolicyConfig(weighting="kl")

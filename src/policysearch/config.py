@@ -378,6 +378,11 @@ class PolicyConfig:
     steps: int = 2000  # Adam steps per supervised fit
     batch_size: int = 128  # points per Adam step (reference code: 25)
     lr: float = 3e-3  # Adam learning rate (reference code: 1e-3)
+    # How the regression weighs the action error at a point: by the controller's precision there
+    # ("precision": the KL's weighting, the paper's) or the same at every point ("uniform": the
+    # precisions' mean; the walker's network walks only so, docs/design.md). The noise is set
+    # from the precisions either way.
+    weighting: Literal["precision", "uniform"] = "precision"
 
     def __post_init__(self):
         _check_types("policy.", self)
@@ -389,6 +394,7 @@ class PolicyConfig:
             ("lr", self.lr > 0, "> 0"),
         ])
         _choice("policy.", self, "activation", ACTIVATION_NAMES)
+        _choice("policy.", self, "weighting", ("precision", "uniform"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -75,6 +75,8 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     min sum_{i,t,n} w_{i,t} (mu(o_{itn}) - mu_{itn})^T P_{it} (mu(o_{itn}) - mu_{itn}), then
     sigma^2 = (1 - entropy_penalty) / diag(weighted mean of P). That is KL(pi || p_i) weighted
     by w, with the policy's entropy penalized by entropy_penalty (in [0, 1)) per unit weight.
+    With config.weighting "uniform" every point's P in the regression is the precisions' mean
+    (tr P / dU) I; sigma is still set from the P themselves.
 
     Conditions with use [M] False (or rollouts with use [M, N] False) are left out; weight [M, T]
     (None: all 1) is normalized
@@ -92,7 +94,14 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     w = w / jnp.maximum(mean_used, 1e-300)
     w = w.reshape(-1)
     params = pol.rewhiten(params, obs, weights=w)  # the same function, whitened for the new data
-    params, opt_state, before, after = pol.fit(config, params, opt_state, obs, mu.reshape(-1, dU), prec, w, key)
+    fit_prec = prec
+    if config.weighting == "uniform":  # every point weighs the precisions' mean, (tr P / dU) I
+        p = w / jnp.sum(w)
+        scale = jnp.einsum("n,nuu->", p, prec) / dU
+        fit_prec = jnp.broadcast_to(scale * jnp.eye(dU, dtype=prec.dtype), prec.shape)
+    params, opt_state, before, after = pol.fit(config, params, opt_state, obs, mu.reshape(-1, dU), fit_prec, w, key)
+    if config.weighting == "uniform":  # the noise from the precisions themselves, as pol.fit sets it
+        params = params._replace(std=jnp.sqrt(1.0 / jnp.diagonal(jnp.einsum("n,nuv->uv", p, prec))))
     return params._replace(std=params.std * jnp.sqrt(1.0 - entropy_penalty)), opt_state, before, after
 
 
