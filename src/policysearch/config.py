@@ -380,8 +380,8 @@ class PolicyConfig:
     lr: float = 3e-3  # Adam learning rate (reference code: 1e-3)
     # How the regression weighs the action error at a point: by the controller's precision there
     # ("precision": the KL's weighting, the paper's) or the same at every point ("uniform": the
-    # precisions' mean; the walker's network walks only so, docs/design.md). The noise is set
-    # from the precisions either way.
+    # precisions' mean; measured on the walker in docs/design.md). The noise is set from the
+    # precisions either way.
     weighting: Literal["precision", "uniform"] = "precision"
 
     def __post_init__(self):
