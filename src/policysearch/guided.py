@@ -18,12 +18,11 @@ Algorithm 1) call these; neither calls the other.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from typing import NamedTuple
 
 from policysearch import local_lqr
 from policysearch import policy as pol
@@ -78,9 +77,9 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     With config.weighting "uniform" every point's P in the regression is the precisions' mean
     (tr P / dU) I; sigma is still set from the P themselves.
 
-    Conditions with use [M] False (or rollouts with use [M, N] False) are left out; weight [M, T]
-    (None: all 1) is normalized
-    to mean 1 over the points used. Returns (params, opt_state, loss before, loss after).
+    Conditions with use [M] False (or rollouts with use [M, N] False) are left out; weight
+    [M, T] (None: all 1) is normalized to mean 1 over the points used. Returns (params,
+    opt_state, loss before, loss after).
     """
     M, N, T, _ = X.shape
     use = jnp.broadcast_to(use[:, None], (M, N)) if use.ndim == 1 else use  # [M, N]
