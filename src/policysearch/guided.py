@@ -11,6 +11,7 @@ Algorithm 1) call these; neither calls the other.
 - `keep_finite_fit`: accept a fit only when it is finite (else keep the last good network);
 - `SampleBuffer`, `init_buffer`, `with_buffer`, `push_buffer`: the earlier iterations' samples
   that the fit may also use (`policy_buffer` of `mdgps` and `gps`);
+- `memory_bytes`: their iteration's peak memory estimate;
 - `evaluate`, `policy_columns`, `policy_headline`, `policy_curves`: the network alone on the
   training and the test conditions, as metrics, columns and curves.
 """
@@ -183,6 +184,17 @@ def push_buffer(buf: SampleBuffer, X: jax.Array, ok: jax.Array) -> SampleBuffer:
         return buf
     return SampleBuffer(jnp.concatenate([X[None], buf.X[:-1]], axis=0),
                         jnp.concatenate([ok[None], buf.ok[:-1]], axis=0))
+
+
+def memory_bytes(config, task) -> int:
+    """An iteration's peak memory for `mdgps` and `gps` (config: either's), estimated from the
+    sizes: the core's (`local_lqr.memory_bytes`) plus the policy fit's targets per sample step
+    (observation, action, precision), the network's evaluation rollouts, and the sample
+    buffer's states with the fit's targets at them (policy_buffer - 1 earlier iterations)."""
+    per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
+    core = local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
+    past = (config.policy_buffer - 1) * len(task.train_conditions) * config.samples * task.T
+    return core + past * (8 * task.dX + per_step)
 
 
 def keep_finite_fit(old, new) -> tuple[tuple, list[str]]:

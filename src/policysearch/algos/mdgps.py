@@ -132,14 +132,8 @@ def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
 
 
 def memory_bytes(config: Config, task) -> int:
-    """An iteration's peak memory, estimated from the sizes: the core's (`local_lqr.memory_bytes`)
-    plus the policy fit's targets per sample step (observation, action, precision) and the
-    network's evaluation rollouts."""
-    per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
-    core = local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
-    # the buffer's states and the fit's targets at them (policy_buffer - 1 earlier iterations)
-    past = (config.policy_buffer - 1) * len(task.train_conditions) * config.samples * task.T
-    return core + past * (8 * task.dX + per_step)
+    """An iteration's peak memory, estimated from the sizes (`guided.memory_bytes`)."""
+    return guided.memory_bytes(config, task)
 
 
 def columns(config: Config, task) -> list[str]:
