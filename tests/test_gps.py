@@ -78,7 +78,8 @@ def test_multipliers_rise_by_exactly_nu_times_the_policy_kl():
     traj = LockstepSampler().sample(task, gps.policy(cfg, state, task), task.train_conditions, cfg.samples,
                                     jax.random.PRNGKey(1))
     new, metrics = gps.step(cfg, task, state, traj)
-    kl = guided.policy_kl(cfg.policy, new.policy, task.observation, new.traj.ctrl, jnp.asarray(traj.X))
+    every_step = jnp.ones(traj.X.shape[:3], bool)  # reacher2d's rollouts cannot fail (Task.fit_steps)
+    kl = guided.policy_kl(cfg.policy, new.policy, task.observation, new.traj.ctrl, jnp.asarray(traj.X), every_step)
     assert np.all(np.asarray(kl) > 0)
     np.testing.assert_array_equal(np.asarray(new.lam), np.asarray(state.lam) + 10.0 * np.asarray(kl))
     assert metrics["lambda"] == pytest.approx(float(np.mean(new.lam)))
@@ -116,9 +117,11 @@ def test_policy_fit_recovers_a_linear_gaussian_controller_from_its_own_samples()
 
 def test_gps_network_alone_reaches_the_reacher_targets(tmp_path):
     """The network alone (no controller) within 0.05 of both training targets and within 0.1
-    of a held-out one after 20 iterations (seed 0, nu = 0.1: see docs/design.md)."""
+    of a held-out one after 20 iterations (seed 0, nu = 0.1: see docs/design.md; 4000 Adam
+    steps per fit: with 2000 the held-out distance sat at 0.09-0.11 in iterations 14-20, so a
+    rounding-level change decided the test; with 4000 it is 0.036 and training 0.003)."""
     out = train(TrainConfig(task="reacher2d", algo="gps", iterations=20, seed=0, out=tmp_path / "run",
-                            algo_config=GPSConfig(nu=0.1)))
+                            algo_config=GPSConfig(nu=0.1, policy=PolicyConfig(steps=4000))))
     last = read_metrics(out / "metrics.csv")[-1]
     train_d = [float(last[f"policy/train{m}"]) for m in range(2)]
     test_d = [float(v) for k, v in last.items() if k.startswith("policy/test") and k[len("policy/test"):].isdigit()]

@@ -228,24 +228,27 @@ def test_the_sample_buffer_keeps_the_last_iterations_newest_first_and_feeds_the_
     M, N, T, dX = 2, 3, 4, 5
     batches = [jnp.full((M, N, T, dX), float(i)) for i in range(4)]
     buf = guided.init_buffer(3, M, N, T, dX)
-    ok = jnp.array([True, False])
+    ok = jnp.broadcast_to(jnp.array([True, False])[:, None, None], (M, N, T))
     X, use = guided.with_buffer(buf, batches[0], ok)
-    assert X.shape == (M, 3 * N, T, dX) and use.shape == (M, 3 * N)
-    np.testing.assert_array_equal(use, [[True] * N + [False] * 2 * N, [False] * 3 * N])  # empty slots
-    for b in batches:
-        buf = guided.push_buffer(buf, b, jnp.array([True, True]))
+    assert X.shape == (M, 3 * N, T, dX) and use.shape == (M, 3 * N, T)
+    np.testing.assert_array_equal(use[:, :, 0], [[True] * N + [False] * 2 * N, [False] * 3 * N])  # empty slots
+    keep = np.ones((M, N, T), bool)
+    keep[1, 2, 2:] = False  # one rollout of the last iteration pushed is usable up to its step 2 only
+    for i, b in enumerate(batches):
+        buf = guided.push_buffer(buf, b, jnp.asarray(keep) if i == 3 else jnp.ones((M, N, T), bool))
     np.testing.assert_array_equal(buf.X[:, 0, 0, 0, 0], [3.0, 2.0])  # newest first, the oldest dropped
-    X, use = guided.with_buffer(buf, batches[0], jnp.array([True, True]))
+    X, use = guided.with_buffer(buf, batches[0], jnp.ones((M, N, T), bool))
     np.testing.assert_array_equal(X[0, :, 0, 0], [0.0] * N + [3.0] * N + [2.0] * N)
-    assert bool(use.all())
+    np.testing.assert_array_equal(use[1, N + 2], [True, True, False, False])  # the step mask kept
+    assert int((~use).sum()) == 2
     # B = 1 holds nothing and the fit's input is this iteration's
     one = guided.init_buffer(1, M, N, T, dX)
     assert guided.push_buffer(one, batches[1], ok).X.shape[0] == 0
     X1, use1 = guided.with_buffer(one, batches[1], ok)
     np.testing.assert_array_equal(X1, batches[1])
-    np.testing.assert_array_equal(use1, np.broadcast_to(np.asarray(ok)[:, None], (M, N)))
+    np.testing.assert_array_equal(use1, ok)
     with pytest.raises(ValueError, match=r"the sample buffer holds \[M, N, T, dX\] = \[2, 3, 4, 5\] per iteration"):
-        guided.with_buffer(buf, jnp.zeros((M, N + 1, T, dX)), ok)
+        guided.with_buffer(buf, jnp.zeros((M, N + 1, T, dX)), jnp.ones((M, N + 1, T), bool))
 
 
 def test_a_fit_with_the_buffer_equals_the_fit_on_all_the_samples_together():
@@ -308,3 +311,56 @@ def test_uniform_weighting_weighs_every_point_alike_and_keeps_the_noise_from_the
     np.testing.assert_allclose(aniso_u.std, [1.0, 0.1], rtol=1e-9)
     with pytest.raises(ValueError, match="policy.weighting='kl' is not valid"):
         pol.PolicyConfig(weighting="kl")
+
+
+def test_steps_left_out_of_the_fit_do_not_change_it_and_the_policy_kl_skips_them():
+    """fit_policy with use [M, N, T]: the values at the steps left out (a fallen walker's
+    states, where the controller's label is meaningless) change nothing; policy_kl averages
+    over the steps kept only, and a step with none kept has KL 0."""
+    from policysearch import guided
+    from policysearch.lingauss import from_covariance
+
+    M, N, T, dX, dU = 2, 3, 4, 2, 2
+    X = jax.random.normal(jax.random.PRNGKey(0), (M, N, T, dX))
+    K = jnp.broadcast_to(jnp.array([[1.0, -0.5], [0.3, 0.8]]), (M, T, dU, dX))
+    ctrl = jax.vmap(from_covariance)(K, jnp.zeros((M, T, dU)), jnp.broadcast_to(0.25 * jnp.eye(dU), (M, T, dU, dU)))
+    use = np.ones((M, N, T), bool)
+    use[0, 1, 2:] = False  # a rollout that "fell" at step 2
+    use[1, :, 3] = False  # a step with no rollout kept
+    wild = X.at[0, 1, 2:].set(1e6).at[1, :, 3].set(-1e6)
+    cfg = pol.PolicyConfig(width=8, depth=1, steps=30)
+    params = pol.init(cfg, dX, dU, jax.random.PRNGKey(1))
+    fits = [guided.fit_policy(cfg, lambda x: x, params, pol.optimizer(cfg).init(params.net), ctrl, x, jnp.asarray(use),
+                              jax.random.PRNGKey(2)) for x in (X, wild)]
+    for a, b in zip(jax.tree.leaves(fits[0]), jax.tree.leaves(fits[1])):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    fitted = fits[0][0]
+    kl = guided.policy_kl(cfg, fitted, lambda x: x, ctrl, wild, jnp.asarray(use))
+    assert np.all(np.isfinite(kl)) and float(kl[1, 3]) == 0.0
+    kept = guided.policy_kl(cfg, fitted, lambda x: x, ctrl, X[:, [0, 2]])  # condition 0, step 3: rollouts 0 and 2
+    np.testing.assert_allclose(kl[0, 3], kept[0, 3], rtol=1e-10)
+    full = guided.policy_kl(cfg, fitted, lambda x: x, ctrl, X)
+    np.testing.assert_allclose(kl[:, :2], full[:, :2], rtol=1e-10)  # nothing left out before step 2
+
+
+def test_the_walker_fits_the_network_to_the_steps_before_a_fall_only():
+    """Task.fit_steps: all steps by default; the walker's are those before its first unhealthy
+    step, and a task without the method (a user's duck-typed one) keeps every step."""
+    from types import SimpleNamespace
+
+    from policysearch import guided
+    from policysearch.tasks import make
+
+    walker = make("walker")
+    X = np.repeat(walker.initial_state(walker.train_conditions[0])[None], 2 * walker.T, 0).reshape(2, walker.T, -1)
+    X[1, 7:, 1] = 0.1  # the torso's height below the healthy range from step 7 on
+    keep = walker.fit_steps(X)
+    assert keep.shape == (2, walker.T) and keep[0].all()
+    np.testing.assert_array_equal(keep[1], np.arange(walker.T) < 7)
+    X[1, 9, 1] = X[0, 0, 1]  # standing again for a step does not make the fall usable
+    np.testing.assert_array_equal(walker.fit_steps(X)[1], np.arange(walker.T) < 7)
+    both = guided.fit_steps(walker, X[None], jnp.array([True]))
+    np.testing.assert_array_equal(both[0], walker.fit_steps(X))
+    plain = guided.fit_steps(SimpleNamespace(), X[None], jnp.array([False]))
+    assert plain.shape == (1, 2, walker.T) and not bool(plain.any())  # a diverged condition: none
+    assert make("peg2d").fit_steps(np.zeros((3, 5, 1))).all()

@@ -78,18 +78,19 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     With config.weighting "uniform" every point's P in the regression is the precisions' mean
     (tr P / dU) I; sigma is still set from the P themselves.
 
-    Conditions with use [M] False (or rollouts with use [M, N] False) are left out; weight
-    [M, T] (None: all 1) is normalized to mean 1 over the points used. Returns (params,
-    opt_state, loss before, loss after).
+    Conditions with use [M] False (or rollouts with use [M, N] False, or steps with use
+    [M, N, T] False) are left out; weight [M, T] (None: all 1) is normalized to mean 1 over the
+    points used. Returns (params, opt_state, loss before, loss after).
     """
     M, N, T, _ = X.shape
-    use = jnp.broadcast_to(use[:, None], (M, N)) if use.ndim == 1 else use  # [M, N]
+    use = jnp.asarray(use).reshape(jnp.shape(use) + (1,) * (3 - jnp.ndim(use)))
+    use = jnp.broadcast_to(use, (M, N, T))  # [M, N, T]
     mu, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
     dU = mu.shape[-1]
     prec = jnp.broadcast_to(P[:, None], (M, N) + P.shape[1:]).reshape(-1, dU, dU)
     obs = observe(X).reshape(M * N * T, -1)
     w = jnp.ones((M, T), X.dtype) if weight is None else jnp.asarray(weight, X.dtype)
-    w = jnp.broadcast_to(w[:, None, :], (M, N, T)) * use.astype(X.dtype)[:, :, None]
+    w = jnp.broadcast_to(w[:, None, :], (M, N, T)) * use.astype(X.dtype)
     mean_used = jnp.sum(w) / jnp.maximum(jnp.sum(w > 0), 1)
     w = w / jnp.maximum(mean_used, 1e-300)
     w = w.reshape(-1)
@@ -112,9 +113,11 @@ def linearize_all(config: pol.PolicyConfig, params, observe, X):
 
 
 @functools.partial(jax.jit, static_argnames=("config", "observe"))
-def policy_kl(config: pol.PolicyConfig, params: pol.PolicyParams, observe, ctrl: LinearGaussian, X) -> jax.Array:
+def policy_kl(config: pol.PolicyConfig, params: pol.PolicyParams, observe, ctrl: LinearGaussian, X,
+              use=None) -> jax.Array:
     """E_n KL(pi_theta(u | o(x_n)) || p_i(u | x_n)) at the sampled states X [M, N, T, dX] of
     each condition i, against its controller ctrl [M, T, ...]. Returns [M, T], each >= 0.
+    use [M, N, T] (None: all): the states the mean is over; a step with none has KL 0.
 
     With pi = N(m, Sp) (Sp = diag(sigma^2)) and p = N(K x + k, S), P = S^-1:
     KL = 1/2 [tr(P Sp) + (K x + k - m)^T P (K x + k - m) - dU + log|S| - log|Sp|].
@@ -124,31 +127,50 @@ def policy_kl(config: pol.PolicyConfig, params: pol.PolicyParams, observe, ctrl:
     d = mu_p - m
     var = params.std**2
     dU = var.shape[0]
-    quad = jnp.einsum("mntu,mtuv,mntv->mt", d, P, d) / X.shape[1]
+    use = jnp.ones(X.shape[:3], bool) if use is None else jnp.asarray(use, bool)
+    d = jnp.where(use[..., None], d, 0.0)
+    count = use.sum(axis=1)  # [M, T]
+    quad = jnp.einsum("mntu,mtuv,mntv->mt", d, P, d) / jnp.maximum(count, 1)
     tr = jnp.einsum("mtuu,u->mt", P, var)
     logdet_S = -jnp.linalg.slogdet(P)[1]  # [M, T]
     kl = 0.5 * (tr + quad - dU + logdet_S - jnp.sum(jnp.log(var)))
-    return jnp.maximum(kl, 0.0)
+    return jnp.where(count > 0, jnp.maximum(kl, 0.0), 0.0)
+
+
+def fit_steps(task, X, ok) -> jax.Array:
+    """The sampled steps the network may be fitted to: [M, N, T] bool for states X [M, N, T,
+    dX] of the conditions ok [M]. A task may leave out the steps of a rollout from an
+    irrecoverable failure on (`Task.fit_steps`: the walker's steps from its fall), where a
+    controller's linear feedback acts far outside the region it was fitted in and its action is
+    no label (docs/design.md, "Walker")."""
+    X = np.asarray(X)
+    steps = getattr(task, "fit_steps", None)
+    keep = (np.stack([np.asarray(steps(x), bool) for x in X]) if steps is not None
+            else np.ones(X.shape[:3], bool))
+    return jnp.asarray(keep) & jnp.asarray(ok)[:, None, None]
 
 
 def start_step(config: pol.PolicyConfig, task, iteration: int, params, opt_state, ctrl: LinearGaussian, traj,
                key, weight=None, entropy_penalty=0.0):
     """What an iteration of `mdgps` and `gps` begins with, from the rollouts traj: the states X
-    [M, N, T, dX], the conditions whose rollouts are all usable (ok [M]), and the network. On
-    the first iteration (iteration 0) the network is first fitted to the initial controllers
-    ctrl, so that its linearization means something. Returns (X, ok, params, opt_state)."""
+    [M, N, T, dX], the conditions whose rollouts are all usable (ok [M]), the steps the network
+    may be fitted to (keep [M, N, T], `fit_steps`), and the network. On the first iteration
+    (iteration 0) the network is first fitted to the initial controllers ctrl, so that its
+    linearization means something. Returns (X, ok, keep, params, opt_state)."""
     X = jnp.asarray(traj.X)
     ok = ~jnp.asarray(traj.diverged).any(axis=1)
+    keep = fit_steps(task, traj.X, ok)
     if iteration == 0:
-        params, opt_state, _, _ = fit_policy(config, task.observation, params, opt_state, ctrl, X, ok, key, weight,
+        params, opt_state, _, _ = fit_policy(config, task.observation, params, opt_state, ctrl, X, keep, key, weight,
                                              entropy_penalty)
-    return X, ok, params, opt_state
+    return X, ok, keep, params, opt_state
 
 
 class SampleBuffer(NamedTuple):
     """The sampled states of the iterations before this one, newest first (part of a state
-    pytree, so it is checkpointed): X [B-1, M, N, T, dX]; ok [B-1, M] whether that iteration's
-    condition was usable (False also marks a slot not filled yet). B = 1 keeps nothing."""
+    pytree, so it is checkpointed): X [B-1, M, N, T, dX]; ok [B-1, M, N, T] whether that
+    iteration's step may be fitted to (`fit_steps`; False also marks a slot not filled yet).
+    B = 1 keeps nothing."""
 
     X: jax.Array
     ok: jax.Array
@@ -156,34 +178,35 @@ class SampleBuffer(NamedTuple):
 
 def init_buffer(iterations: int, M: int, N: int, T: int, dX: int) -> SampleBuffer:
     """An empty buffer for a fit on the samples of the last `iterations` iterations (>= 1)."""
-    return SampleBuffer(jnp.zeros((iterations - 1, M, N, T, dX)), jnp.zeros((iterations - 1, M), bool))
+    return SampleBuffer(jnp.zeros((iterations - 1, M, N, T, dX)), jnp.zeros((iterations - 1, M, N, T), bool))
 
 
-def with_buffer(buf: SampleBuffer, X: jax.Array, ok: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """This iteration's samples X [M, N, T, dX] (conditions ok [M]) and the buffer's, as one
-    set for `fit_policy`: X [M, B N, T, dX] and use [M, B N]. Raises ValueError when the
-    buffer's rollouts per condition are not this iteration's."""
-    M, N = X.shape[:2]
-    use = jnp.broadcast_to(ok[:, None], (M, N))
+def with_buffer(buf: SampleBuffer, X: jax.Array, keep: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """This iteration's samples X [M, N, T, dX] (the steps keep [M, N, T] usable) and the
+    buffer's, as one set for `fit_policy`: X [M, B N, T, dX] and use [M, B N, T]. Raises
+    ValueError when the buffer's rollouts per condition are not this iteration's."""
+    keep = jnp.broadcast_to(jnp.asarray(keep, bool), X.shape[:3])
     if buf.X.shape[0] == 0:
-        return X, use
+        return X, keep
     if buf.X.shape[1:] != X.shape:
         raise ValueError(f"the sample buffer holds [M, N, T, dX] = {list(buf.X.shape[1:])} per iteration, "
                          f"this iteration's samples are {list(X.shape)}")
-    past_use = jnp.broadcast_to(buf.ok[:, :, None], buf.X.shape[:3])  # [B-1, M, N]
+    M, N = X.shape[:2]
     X_all = jnp.concatenate([X[None], buf.X], axis=0)  # [B, M, N, T, dX]
-    use_all = jnp.concatenate([use[None], past_use], axis=0)
+    use_all = jnp.concatenate([keep[None], buf.ok], axis=0)  # [B, M, N, T]
     B = X_all.shape[0]
     return (jnp.moveaxis(X_all, 0, 1).reshape(M, B * N, *X.shape[2:]),
-            jnp.moveaxis(use_all, 0, 1).reshape(M, B * N))
+            jnp.moveaxis(use_all, 0, 1).reshape(M, B * N, X.shape[2]))
 
 
-def push_buffer(buf: SampleBuffer, X: jax.Array, ok: jax.Array) -> SampleBuffer:
-    """The buffer with this iteration's samples in front and its oldest iteration dropped."""
+def push_buffer(buf: SampleBuffer, X: jax.Array, keep: jax.Array) -> SampleBuffer:
+    """The buffer with this iteration's samples (usable steps keep [M, N, T]) in front and its
+    oldest iteration dropped."""
     if buf.X.shape[0] == 0:
         return buf
+    keep = jnp.broadcast_to(jnp.asarray(keep, bool), X.shape[:3])
     return SampleBuffer(jnp.concatenate([X[None], buf.X[:-1]], axis=0),
-                        jnp.concatenate([ok[None], buf.ok[:-1]], axis=0))
+                        jnp.concatenate([keep[None], buf.ok[:-1]], axis=0))
 
 
 def memory_bytes(config, task) -> int:

@@ -103,7 +103,7 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
     key, k_init, k_fit, k_traj = jax.random.split(state.key, 4)
     t0 = time.perf_counter()
     observe = task.observation
-    X, ok, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
+    X, ok, keep, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
                                                  state.opt_state, state.traj.ctrl, traj, k_init, state.lam,
                                                  config.entropy_penalty)
     t1 = time.perf_counter()
@@ -113,13 +113,13 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
                                 known=known)
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
-    X_fit, use_fit = guided.with_buffer(state.buffer, X, ok)
+    X_fit, use_fit = guided.with_buffer(state.buffer, X, keep)
     fit = guided.fit_policy(config.policy, observe, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit, state.lam,
                             config.entropy_penalty)
     events, before, after = [], float("nan"), float("nan")  # nan: nothing to fit
-    if bool(ok.any()):
+    if bool(keep.any()):
         (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
-    kl = guided.policy_kl(config.policy, params, observe, ts.ctrl, X)  # [M, T]
+    kl = guided.policy_kl(config.policy, params, observe, ts.ctrl, X, keep)  # [M, T]
     # A condition whose update was rejected (its controller fell back) keeps its multipliers:
     # the KL to a fallen-back controller at the new samples measures the rejection, not the
     # disagreement the penalty step is for.
@@ -139,7 +139,7 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
         "time/update_s": t2 - t1, "time/policy_s": (t1 - t0) + (t3 - t2),
     })
     state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + M * N * task.T, ts,
-                  params, opt_state, lam, guided.push_buffer(state.buffer, X, ok))
+                  params, opt_state, lam, guided.push_buffer(state.buffer, X, keep))
     return state, metrics
 
 

@@ -95,7 +95,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     M, N = traj.diverged.shape
     key, k_init, k_fit, k_traj = jax.random.split(state.key, 4)
     t0 = time.perf_counter()
-    X, ok, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
+    X, ok, keep, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
                                                  state.opt_state, state.traj.ctrl, traj, k_init)
     t1 = time.perf_counter()
     lin = guided.linearize_all(config.policy, params, task.observation, X)
@@ -110,10 +110,10 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
     # S-step on every condition's samples toward its (new, or fallen-back) controller.
-    X_fit, use_fit = guided.with_buffer(state.buffer, X, ok)  # and the last policy_buffer - 1 iterations'
+    X_fit, use_fit = guided.with_buffer(state.buffer, X, keep)  # and the last policy_buffer - 1 iterations'
     fit = guided.fit_policy(config.policy, task.observation, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit)
     events, before, after = [], float("nan"), float("nan")  # nan: nothing to fit
-    if bool(ok.any()):
+    if bool(keep.any()):
         (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
     t3 = time.perf_counter()
 
@@ -122,7 +122,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     metrics.update({"policy/loss_before": before, "policy/loss_after": after,
                     "time/update_s": t2 - t1, "time/policy_s": (t1 - t0) + (t3 - t2)})
     state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + M * N * task.T, ts,
-                  params, opt_state, guided.push_buffer(state.buffer, X, ok))
+                  params, opt_state, guided.push_buffer(state.buffer, X, keep))
     return state, metrics
 
 

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, check_ranges, load_model
+from policysearch.tasks.base import Condition, Task, check_ranges, load_model, steps_before
 from policysearch.tasks.locomotion import push_conditions
 
 jnp = lazy("jax.numpy")
@@ -189,6 +189,10 @@ class HumanoidRun(Task):
         return X[np.arange(X.shape[0]), end, 0] - X[:, 0, 0]
 
     extra_metric_names = ("fell",)
+
+    def fit_steps(self, X: np.ndarray) -> np.ndarray:
+        """The steps before the fall (`Task.fit_steps`)."""
+        return steps_before(self.unhealthy(X))
 
     def metric_extras(self, X, U, condition):
         return {"fell": self.fell(X).astype(float)}

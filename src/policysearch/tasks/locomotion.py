@@ -50,7 +50,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
+from policysearch.tasks.base import Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model, steps_before
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
@@ -277,6 +277,10 @@ class LeggedLocomotion(PlanarLocomotion):
         return self.unhealthy(X).any(axis=-1)
 
     extra_metric_names = ("fell",)
+
+    def fit_steps(self, X: np.ndarray) -> np.ndarray:
+        """The steps before the fall (`Task.fit_steps`)."""
+        return steps_before(self.unhealthy(X))
 
     def metric_extras(self, X, U, condition):
         return {"fell": self.fell(X).astype(float)}
