@@ -51,6 +51,8 @@ class TaskSpec:
     budget: int  # samples within which the target must hold
     paper: str  # what paper 3 reports for it
     traj: dict = dataclasses.field(default_factory=dict)  # the C-step's settings where they differ from the defaults
+    # per algorithm, its other settings where they differ, by dotted field ("policy.width": 256)
+    algos: dict = dataclasses.field(default_factory=dict)
 
 
 # The contact-rich setting of the peg tasks (docs/design.md, "Guided policy search on contact"): a KL
@@ -74,15 +76,36 @@ def run_dir(runs: Path, task: str, algo: str, seed: int) -> Path:
     return runs / f"{task}-{algo}-s{seed}"
 
 
+def _replaced(config, dotted: dict):
+    """config with the fields named by dotted keys ("policy.width") set; a nested config is
+    replaced along its path. Raises KeyError naming a field the config does not have."""
+    for key, value in dotted.items():
+        head, _, rest = key.partition(".")
+        if not any(f.name == head for f in dataclasses.fields(config)):
+            raise KeyError(f"{type(config).__name__} has no field {head!r}")
+        config = dataclasses.replace(config, **{head: _replaced(getattr(config, head), {rest: value}) if rest else value})
+    return config
+
+
 def algo_config(task: str, algo: str):
-    """The algorithm's config for the task: its defaults with the task's C-step settings."""
+    """The algorithm's config for the task: its defaults with the task's C-step settings (on
+    an algorithm that has them) and the task's settings for that algorithm."""
     from policysearch import algos
 
     config = algos.entry(algo).config_cls()
-    traj = SPECS[task].traj if task in SPECS else {}
-    if not traj:
+    spec = SPECS.get(task)
+    if spec is None:
         return config
-    return dataclasses.replace(config, traj=dataclasses.replace(config.traj, **traj))
+    if spec.traj and any(f.name == "traj" for f in dataclasses.fields(config)):
+        config = _replaced(config, {f"traj.{k}": v for k, v in spec.traj.items()})
+    return _replaced(config, spec.algos.get(algo, {}))
+
+
+def settings_flags(spec: TaskSpec, algo: str) -> str:
+    """The task's settings for algo as `policysearch train` flags."""
+    dotted = {**{f"traj.{k}": v for k, v in spec.traj.items()}, **spec.algos.get(algo, {})}
+    return " ".join(f"--{algo}.{k.replace('_', '-')} {v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool)
+                    else f"--{algo}.{k.replace('_', '-')} {v}" for k, v in dotted.items())
 
 
 def run_job(runs: Path, task: str, algo: str, seed: int, iterations: int, console: Console) -> list[dict]:
@@ -360,8 +383,11 @@ def main(argv=None) -> None:
         iterations = args.iterations or spec.iterations
         results = {algo: [run_job(args.runs, task, algo, s, iterations, console) for s in args.seeds]
                    for algo in args.algos}
-        flags = " ".join(f"--ALGO.traj.{k.replace('_', '-')} {v:g}" for k, v in spec.traj.items())
-        settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""
+        if spec.algos:
+            settings = "; the task's settings: " + "; ".join(f"`{settings_flags(spec, a)}`" for a in args.algos)
+        else:
+            flags = " ".join(f"--ALGO.traj.{k.replace('_', '-')} {v:g}" for k, v in spec.traj.items())
+            settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""
         lines += [f"## {task} ({iterations} iterations, 5 samples per condition per iteration{settings})", "",
                   f"Paper 3: {spec.paper}.", ""]
         if args.write:

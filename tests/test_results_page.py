@@ -73,6 +73,22 @@ def test_the_contact_setting_reaches_the_peg_runs_only():
     assert results.algo_config("swimmer", "lqr") is not None  # lqr's config has no traj section to edit
 
 
+def test_a_task_s_settings_per_algorithm_reach_that_algorithm_and_name_their_flags(monkeypatch):
+    spec = results.TaskSpec(1, 10, "", {"kl_step": 0.2},
+                            {"gps": {"nu": 0.0, "policy.width": 256, "policy.weighting": "uniform"}})
+    monkeypatch.setitem(results.SPECS, "walker", spec)
+    gps = results.algo_config("walker", "gps")
+    assert (gps.nu, gps.policy.width, gps.policy.weighting, gps.traj.kl_step) == (0.0, 256, "uniform", 0.2)
+    assert gps.policy.depth == 2  # the rest stays the default
+    mdgps = results.algo_config("walker", "mdgps")
+    assert (mdgps.policy.width, mdgps.traj.kl_step) == (64, 0.2)
+    assert results.settings_flags(spec, "gps") == ("--gps.traj.kl-step 0.2 --gps.nu 0 --gps.policy.width 256 "
+                                                   "--gps.policy.weighting uniform")
+    monkeypatch.setitem(results.SPECS, "walker", results.TaskSpec(1, 10, "", {}, {"gps": {"policy.widht": 3}}))
+    with pytest.raises(KeyError, match="PolicyConfig has no field 'widht'"):
+        results.algo_config("walker", "gps")
+
+
 def test_a_run_made_with_other_settings_is_refused_not_reused(tmp_path):
     from rich.console import Console
 
