@@ -343,24 +343,24 @@ def test_steps_left_out_of_the_fit_do_not_change_it_and_the_policy_kl_skips_them
     np.testing.assert_allclose(kl[:, :2], full[:, :2], rtol=1e-10)  # nothing left out before step 2
 
 
-def test_the_walker_fits_the_network_to_the_steps_before_a_fall_only():
-    """Task.fit_steps: all steps by default; the walker's are those before its first unhealthy
-    step, and a task without the method (a user's duck-typed one) keeps every step."""
+def test_the_walker_leaves_a_rollout_that_fell_out_of_the_fit():
+    """Task.fit_steps: all steps by default; the walker's leave out every step of a rollout that
+    fell, and a task without the method (a user's duck-typed one) keeps every step."""
     from types import SimpleNamespace
 
     from policysearch import guided
     from policysearch.tasks import make
 
     walker = make("walker")
-    X = np.repeat(walker.initial_state(walker.train_conditions[0])[None], 2 * walker.T, 0).reshape(2, walker.T, -1)
+    X = np.repeat(walker.initial_state(walker.train_conditions[0])[None], 3 * walker.T, 0).reshape(3, walker.T, -1)
     X[1, 7:, 1] = 0.1  # the torso's height below the healthy range from step 7 on
+    X[2, -1, 1] = 0.1  # at the last step only
     keep = walker.fit_steps(X)
-    assert keep.shape == (2, walker.T) and keep[0].all()
-    np.testing.assert_array_equal(keep[1], np.arange(walker.T) < 7)
-    X[1, 9, 1] = X[0, 0, 1]  # standing again for a step does not make the fall usable
-    np.testing.assert_array_equal(walker.fit_steps(X)[1], np.arange(walker.T) < 7)
+    assert keep.shape == (3, walker.T)
+    np.testing.assert_array_equal(keep.all(axis=1), [True, False, False])
+    assert not keep[1:].any()
     both = guided.fit_steps(walker, X[None], jnp.array([True]))
-    np.testing.assert_array_equal(both[0], walker.fit_steps(X))
+    np.testing.assert_array_equal(both[0], keep)
     plain = guided.fit_steps(SimpleNamespace(), X[None], jnp.array([False]))
-    assert plain.shape == (1, 2, walker.T) and not bool(plain.any())  # a diverged condition: none
+    assert plain.shape == (1, 3, walker.T) and not bool(plain.any())  # a diverged condition: none
     assert make("peg2d").fit_steps(np.zeros((3, 5, 1))).all()

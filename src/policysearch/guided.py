@@ -139,10 +139,9 @@ def policy_kl(config: pol.PolicyConfig, params: pol.PolicyParams, observe, ctrl:
 
 def fit_steps(task, X, ok) -> jax.Array:
     """The sampled steps the network may be fitted to: [M, N, T] bool for states X [M, N, T,
-    dX] of the conditions ok [M]. A task may leave out the steps of a rollout from an
-    irrecoverable failure on (`Task.fit_steps`: the walker's steps from its fall), where a
-    controller's linear feedback acts far outside the region it was fitted in and its action is
-    no label (docs/design.md, "Walker")."""
+    dX] of the conditions ok [M]. A task may leave out rollouts that failed for good
+    (`Task.fit_steps`: the walker's that fell), where a controller's linear feedback acts far
+    outside the region it was fitted in and its action is no label (docs/design.md, "Walker")."""
     X = np.asarray(X)
     steps = getattr(task, "fit_steps", None)
     keep = (np.stack([np.asarray(steps(x), bool) for x in X]) if steps is not None

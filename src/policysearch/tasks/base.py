@@ -357,9 +357,9 @@ class Task(abc.ABC):
     def fit_steps(self, X: np.ndarray) -> np.ndarray:
         """[N, T] bool: the steps of rollouts X [N, T, dX] that a network may be fitted to in
         guided policy search's supervised step. All by default. A task whose rollouts can fail
-        for good (a walker that fell) leaves out the steps from the failure on: there the
-        controller acts far from the states its linear feedback was fitted at, and its action
-        is no label (`steps_before`)."""
+        for good leaves out the failures (the walker: every step of a rollout that fell): there
+        the controller acts far from the states its linear feedback was fitted at, and its
+        action is no label."""
         return np.ones(X.shape[:2], bool)
 
     def metric_extras(self, X: np.ndarray, U: np.ndarray, condition: Condition) -> dict[str, np.ndarray]:
@@ -384,11 +384,6 @@ class Task(abc.ABC):
             "test": len(self.test_conditions),
             "metric": self.metric_name,
         }
-
-
-def steps_before(bad: np.ndarray) -> np.ndarray:
-    """[N, T] bool: the steps before each rollout's first bad step, from bad [N, T] bool."""
-    return ~np.logical_or.accumulate(np.asarray(bad, bool), axis=-1)
 
 
 @functools.lru_cache(maxsize=None)

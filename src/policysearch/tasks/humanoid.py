@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, check_ranges, load_model, steps_before
+from policysearch.tasks.base import Condition, Task, check_ranges, load_model
 from policysearch.tasks.locomotion import push_conditions
 
 jnp = lazy("jax.numpy")
@@ -191,8 +191,10 @@ class HumanoidRun(Task):
     extra_metric_names = ("fell",)
 
     def fit_steps(self, X: np.ndarray) -> np.ndarray:
-        """The steps before the fall (`Task.fit_steps`)."""
-        return steps_before(self.unhealthy(X))
+        """No step of a rollout that fell (`Task.fit_steps`): the network's action error at the
+        controller's labels was 10-400 times the others' in the 50 steps before the fall, and
+        2-20 times before those (docs/design.md, "Walker")."""
+        return np.broadcast_to(~self.fell(X)[:, None], X.shape[:2])
 
     def metric_extras(self, X, U, condition):
         return {"fell": self.fell(X).astype(float)}
