@@ -364,3 +364,32 @@ def test_the_walker_leaves_a_rollout_that_fell_out_of_the_fit():
     plain = guided.fit_steps(SimpleNamespace(), X[None], jnp.array([False]))
     assert plain.shape == (1, 3, walker.T) and not bool(plain.any())  # a diverged condition: none
     assert make("peg2d").fit_steps(np.zeros((3, 5, 1))).all()
+
+
+def test_tail_averaging_returns_the_mean_of_the_last_iterates():
+    """policy.average: 0 and one iterate's worth are both the last iterate; averaging the tail
+    of a noisy fit (a large learning rate, small batches) lands nearer the optimum than its last
+    iterate, and the Adam state is the last iterate's either way."""
+    rng = np.random.default_rng(0)
+    n, dO, dU = 400, 3, 2
+    obs = jnp.asarray(rng.standard_normal((n, dO)))
+    W = jnp.asarray(rng.standard_normal((dU, dO)))
+    target = obs @ W.T + 0.3 * jnp.asarray(rng.standard_normal((n, dU)))
+    prec = jnp.broadcast_to(jnp.eye(dU), (n, dU, dU))
+    weight = jnp.ones(n)
+
+    def fit(average, steps=200):
+        cfg = pol.PolicyConfig(depth=0, steps=steps, batch_size=4, lr=0.05, average=average)
+        params = pol.init(cfg, dO, dU, jax.random.PRNGKey(1))
+        return pol.fit(cfg, params, pol.optimizer(cfg).init(params.net), obs, target, prec, weight,
+                       jax.random.PRNGKey(2))
+
+    last, one = fit(0.0), fit(1 / 200)
+    for a, b in zip(jax.tree.leaves(last), jax.tree.leaves(one)):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)  # a + 1 (x - a): x up to rounding
+    tail = fit(0.5)
+    for a, b in zip(jax.tree.leaves(last[1]), jax.tree.leaves(tail[1])):
+        np.testing.assert_array_equal(a, b)  # Adam's state: the last iterate's
+    assert float(tail[3]) < float(last[3])  # the loss after, over all points
+    with pytest.raises(ValueError, match=r"policy.average=1.5 is out of range"):
+        pol.PolicyConfig(average=1.5)

@@ -383,6 +383,9 @@ class PolicyConfig:
     # precisions' mean; measured on the walker in docs/design.md). The noise is set from the
     # precisions either way.
     weighting: Literal["precision", "uniform"] = "precision"
+    # The fit returns the mean of its last average * steps Adam iterates (Polyak-Ruppert tail
+    # averaging; 0: the last iterate), which steadies a network from one fit to the next.
+    average: float = 0.0
 
     def __post_init__(self):
         _check_types("policy.", self)
@@ -392,6 +395,7 @@ class PolicyConfig:
             ("steps", self.steps >= 0, ">= 0"),
             ("batch_size", self.batch_size >= 1, ">= 1"),
             ("lr", self.lr > 0, "> 0"),
+            ("average", 0 <= self.average <= 1, "in [0, 1] (the fraction of the fit's steps averaged)"),
         ])
         _choice("policy.", self, "activation", ACTIVATION_NAMES)
         _choice("policy.", self, "weighting", ("precision", "uniform"))

@@ -158,6 +158,8 @@ def fit(config: PolicyConfig, params: PolicyParams, opt_state, obs: Array, targe
         weight: Array, key: Array):
     """`config.steps` Adam steps on minibatches of the weighted regression, then sigma^2 =
     1 / diag(weighted mean precision). Whitening is left as it is (set it before the first fit).
+    With config.average > 0 the network returned is the mean of the last round(average *
+    steps) iterates (Adam's state stays the last iterate's).
 
     Args:
       params, opt_state: the policy and its Adam state (from `optimizer(config).init(params.net)`).
@@ -175,16 +177,27 @@ def fit(config: PolicyConfig, params: PolicyParams, opt_state, obs: Array, targe
     def loss_fn(net, idx):
         return weighted_loss(config, params._replace(net=net), obs[idx], target[idx], prec[idx], weight[idx])
 
-    def body(carry, k):
-        net, state = carry
+    n_avg = round(config.average * config.steps)
+    first_avg = config.steps - n_avg  # the first iterate averaged
+
+    def body(carry, step):
+        net, state, avg = carry
+        i, k = step
         idx = jax.random.choice(k, n, (config.batch_size,), p=p)
         grads = jax.grad(loss_fn)(net, idx)
         updates, state = opt.update(grads, state, net)
-        return (optax.apply_updates(net, updates), state), None
+        net = optax.apply_updates(net, updates)
+        if n_avg:  # the running mean of the iterates from first_avg on (weight 1 at the first)
+            w = jnp.where(i >= first_avg, 1.0 / (i - first_avg + 1.0), 0.0)
+            avg = jax.tree.map(lambda a, x: a + w * (x - a), avg, net)
+        return (net, state, avg), None
 
     everything = jnp.arange(n)
     before = loss_fn(params.net, everything)
-    (net, opt_state), _ = jax.lax.scan(body, (params.net, opt_state), jax.random.split(key, config.steps))
+    steps = (jnp.arange(config.steps), jax.random.split(key, config.steps))
+    (net, opt_state, avg), _ = jax.lax.scan(body, (params.net, opt_state, params.net), steps)
+    if n_avg:
+        net = avg
     mean_prec = jnp.einsum("n,nuv->uv", p, prec)
     std = jnp.sqrt(1.0 / jnp.diagonal(mean_prec))
     params = params._replace(net=net, std=std)
