@@ -226,6 +226,54 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+CLAIM_TASKS = {"Insertion": ("peg2d", "peg3d"), "Octopus": ("octopus",), "Swimmer": ("swimmer",),
+               "Walker": ("walker",)}  # a claim row's first word -> the tasks it is judged on
+
+
+def page_targets(text: str) -> list[tuple[str, str, str, bool]]:
+    """(task, algorithm, target, met) for every target row of the page's task sections."""
+    out, task = [], None
+    for line in text.splitlines():
+        if line.startswith("#"):
+            head = line.removeprefix("## ").split(" (")[0]
+            task = head if line.startswith("## ") and head in SPECS else None
+        elif task and line.startswith("| "):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if len(cells) == 6 and cells[0] in ALGOS and cells[5] in ("**met**", "missed"):
+                out.append((task, cells[0], cells[1], cells[5] == "**met**"))
+    return out
+
+
+def update_page(path: Path, sections: dict[str, list[str]], swim: dict, console: Console) -> None:
+    """--into: the tasks' sections replaced in the page at path, then its target count and the
+    claims judged on those tasks recomputed from the page's target rows."""
+    from _page import replace_section
+
+    for task, section in sections.items():
+        replace_section(path, section, f"## {task} (", before="## Paper 3, section 5.2")
+    text = path.read_text()
+    rows = page_targets(text)
+    by_target: dict[tuple[str, str], bool] = {}
+    task_met: dict[str, dict[str, bool]] = {}
+    for task, algo, what, met in rows:
+        by_target[task, what] = by_target.get((task, what), False) or met
+        task_met.setdefault(task, {})[algo] = task_met.get(task, {}).get(algo, True) and met
+    count = (f"**Targets met: {sum(m for *_, m in rows)} of {len(rows)} lines; {sum(by_target.values())} of "
+             f"{len(by_target)} targets by at least one of the algorithms.**")
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("**Targets met: "):
+            lines[i] = count + line[line.index(".**") + 3:]
+    new_claims = {line.split(" | ")[0]: line for line in claims_table(task_met, swim) if line.startswith("| ")}
+    for i, line in enumerate(lines):
+        first = line.split(" | ")[0]
+        word = first.removeprefix("| ").split(":")[0].split(" ")[0]
+        if first in new_claims and any(t in sections for t in CLAIM_TASKS.get(word, ())):
+            lines[i] = new_claims[first]
+    path.write_text("\n".join(lines).rstrip("\n") + "\n")
+    console.print(f"updated {path}: {', '.join(sections)}; {count.strip('*')}")
+
+
 def swimmer_reference() -> str:
     """The swimmer's distance for scale: the best open-loop travelling-wave gait of
     `swimmer_gaits.py`'s sweep in the task's horizon."""
@@ -353,6 +401,9 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, help="override every task's iteration count")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "results", help="where the jobs' run directories go")
     p.add_argument("--write", metavar="PATH", help="write the markdown page (docs/results.md) and its figures")
+    p.add_argument("--into", metavar="PATH",
+                   help="update only the --tasks' sections of this page and their figures; its target count and "
+                        "claims are recomputed from the page's target rows (the other parts are left as they are)")
     p.add_argument("--no-trpo", action="store_true", help="leave out paper 1's part (trpo)")
     p.add_argument("--figure1-finished-only", action="store_true",
                    help="paper 3's Figure 1 from its finished jobs only (the others left out, not run)")
@@ -365,6 +416,13 @@ def main(argv=None) -> None:
     p.add_argument("--no-known", action="store_true",
                    help="leave out paper 2's part (gps-known on the walker, push recovery)")
     args = p.parse_args(argv)
+    if args.into and args.write:
+        p.error("--into and --write: give one (--into updates a page, --write makes a whole one)")
+    into = Path(args.into) if args.into else None
+    if into is not None and not into.is_file():
+        p.error(f"--into {into}: no such page (make one with --write first)")
+    if into is not None:
+        args.write = str(into)  # the figures go beside it, as with --write
     console = Console()
     lines = [
         "# Results: paper 3's network policies (guided policy search), then paper 1's trpo",
@@ -378,7 +436,9 @@ def main(argv=None) -> None:
     by_target: dict[tuple[str, str], bool] = {}  # (task, target) -> met by either algorithm
     task_met: dict[str, dict[str, bool]] = {}  # task -> algorithm -> every target line met
     swim: dict[str, tuple[float, float]] = {}  # algorithm -> (network's best distance, controllers' best), medians
+    sections: dict[str, list[str]] = {}  # task -> its section's lines (for --into)
     for task in args.tasks:
+        section_start = len(lines)
         spec = SPECS[task]
         iterations = args.iterations or spec.iterations
         results = {algo: [run_job(args.runs, task, algo, s, iterations, console) for s in args.seeds]
@@ -419,6 +479,10 @@ def main(argv=None) -> None:
         lines.append("")
         if task == "swimmer":
             lines += [swimmer_reference(), ""]
+        sections[task] = lines[section_start:]
+    if into is not None:
+        update_page(into, sections, swim, console)
+        return
     lines += claims_table(task_met, swim)
     sweep_img = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "bench" / "img"  # the SPEC pages'
     if not args.no_figure1:

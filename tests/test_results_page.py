@@ -288,3 +288,32 @@ def test_figure2_walker_table_gives_the_falls_and_the_standing_distance(tmp_path
     assert "walks 4.70 m (median over the runs)" in table
     assert figure2.walker_falls_figure(spec, results_, tmp_path / "falls.png") and (tmp_path / "falls.png").exists()
     assert figure2.walker_table(spec, []) == [] and not figure2.walker_falls_figure(spec, [], tmp_path / "none.png")
+
+
+def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
+    """--into: the walker's section replaced, the other tasks' rows kept, the count and the
+    walker's claim recomputed from the page's rows; the peg claim is left as it was."""
+    from rich.console import Console
+
+    row = "| {a} | {w} | 1, 1, 1 | 1 | 1 | {m} |"
+    page = tmp_path / "results.md"
+    page.write_text("\n".join([
+        "# Results", "", "**Targets met: 1 of 3 lines; 1 of 2 targets by at least one of the algorithms.** Rest.", "",
+        "## peg2d (20 iterations)", "", "| algorithm | target | per seed | median | worst | met |", "|---|---|---|---:|---:|---|",
+        row.format(a="mdgps", w="slots", m="**met**"), row.format(a="gps", w="slots", m="missed"), "",
+        "## walker (10 iterations)", "", "old text", row.format(a="gps", w="standing", m="missed"), "",
+        "## Paper 3, section 5.2, claim by claim", "", "| claim | measured here | status |", "|---|---|---|",
+        "| Insertion: the network finds the training and the test slots from joint angles and velocities alone "
+        "(2D and 3D) | x | kept as it was |",
+        "| Walker: only GPS learns walking policies that succeed consistently (5 samples per iteration, GMM prior) "
+        "| walker target lines above | does not hold yet (targets missed) |", "",
+        "# Paper 3, Figure 1", "", "untouched", ""]))
+    section = ["## walker (20 iterations)", "", row.format(a="gps", w="standing", m="**met**"),
+               row.format(a="gps", w="farther", m="**met**"), row.format(a="mdgps", w="standing", m="missed"), ""]
+    results.update_page(page, {"walker": section}, {}, Console(quiet=True))
+    text = page.read_text()
+    assert "old text" not in text and "## walker (20 iterations)" in text and "untouched" in text
+    assert "**Targets met: 3 of 5 lines; 3 of 3 targets by at least one of the algorithms.** Rest." in text
+    assert "| walker target lines above | **holds** (gps: every target line met) |" in text
+    assert "| x | kept as it was |" in text
+    assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
