@@ -60,13 +60,22 @@ class TaskSpec:
 CONTACT = {"kl_step": 2.0, "min_step_mult": 0.5, "max_step_mult": 1.0}
 
 
+# The walker's setting (docs/design.md, "Walker"): a KL step of 0.2 nats per time step, never
+# enlarged (the demonstration is already a good walker); a larger network fitted longer, every
+# point weighed alike, on the last 20 iterations' samples, its last 2000 Adam iterates averaged;
+# gps without the multiplier step (lambda stays at its initial 0.01).
+WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
+WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
+              "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
+
 SPECS = {
     "peg2d": TaskSpec(20, 400, "only GPS inserts on the training and the test slots; RWR found 1 of 4 training slots",
                       CONTACT),
     "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT),
     "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly"),
     "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
-    "walker": TaskSpec(10, 100, "only GPS walked consistently (5 samples per iteration with the GMM prior)"),
+    "walker": TaskSpec(20, 200, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
+                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.0}, "mdgps": WALKER_NET | {"sample": "controllers"}}),
 }
 ALGOS = ("gps", "mdgps")
 COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
