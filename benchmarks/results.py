@@ -235,6 +235,13 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+def worst_of(what: str, values: list[float]) -> float:
+    """The worst seed's value of a target line: the smallest where the target is a lower
+    bound ("... : >= 3", "... : > 1"), the largest where it is an upper one ("... : < 0.10")."""
+    bound = what.rsplit(": ", 1)[-1]
+    return max(values) if bound.startswith("<") else min(values)
+
+
 CLAIM_TASKS = {"Insertion": ("peg2d", "peg3d"), "Octopus": ("octopus",), "Swimmer": ("swimmer",),
                "Walker": ("walker",)}  # a claim row's first word -> the tasks it is judged on
 
@@ -318,13 +325,16 @@ def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: 
         n = min(len(r) for r in runs_rows)
         xs = [int(runs_rows[0][i]["samples"]) for i in range(n)]
         for split, style in (("train", "-"), ("test", "--")):
-            ys = np.array([[float(r[i][f"policy/{split}_metric"]) for i in range(n)] for r in runs_rows])
+            if task == "walker":  # its distance is nan where the network fell: plot the share standing
+                ys = np.array([[1.0 - float(r[i][f"policy/{split}_fell"]) for i in range(n)] for r in runs_rows])
+            else:
+                ys = np.array([[float(r[i][f"policy/{split}_metric"]) for i in range(n)] for r in runs_rows])
             ax.plot(xs, np.median(ys, 0), style, color=COLOURS.get(algo), label=f"{algo}, {split}")
             ax.fill_between(xs, ys.min(0), ys.max(0), color=COLOURS.get(algo), alpha=0.12)
     if task in ("peg2d", "peg3d"):
         ax.axhline(0.1, color="gray", lw=0.8, ls=":", label="inserted below this")
     ax.set_xlabel("samples (rollouts)")
-    ax.set_ylabel(ylabel)
+    ax.set_ylabel("share of the network's rollouts that did not fall" if task == "walker" else ylabel)
     ax.set_title(f"{task}: the network alone, median and range over seeds")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -459,6 +469,11 @@ def main(argv=None) -> None:
             settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""
         lines += [f"## {task} ({iterations} iterations, 5 samples per condition per iteration{settings})", "",
                   f"Paper 3: {spec.paper}.", ""]
+        if into is not None:
+            lines += [f"This section: `python benchmarks/results.py {' '.join(sys.argv[1:] if argv is None else argv)}`.",
+                      ""]
+        if set(args.algos) != set(ALGOS):
+            lines += [f"Not run here: {', '.join(a for a in ALGOS if a not in args.algos)}.", ""]
         if args.write:
             img = Path(args.write).parent / "img" / f"results-{task}.png"
             img.parent.mkdir(parents=True, exist_ok=True)
@@ -482,7 +497,7 @@ def main(argv=None) -> None:
                 met_count[0] += met
                 met_count[1] += 1
                 by_target[task, what] = by_target.get((task, what), False) or met
-                worst = min(values) if ">=" in what else max(values)
+                worst = worst_of(what, values)
                 lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
                              f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
         lines.append("")

@@ -317,3 +317,10 @@ def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
     assert "| walker target lines above | **holds** (gps: every target line met) |" in text
     assert "| x | kept as it was |" in text
     assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
+
+
+def test_the_worst_seed_is_the_lowest_under_a_lower_bound_and_the_highest_under_an_upper_one():
+    assert results.worst_of("distance / the demonstration's (iteration 1): > 1", [0, 1.03, 0.99]) == 0
+    assert results.worst_of("slots inserted (of 4) in each of the last 5 iterations: >= 3", [4, 2, 3]) == 2
+    assert results.worst_of("train: worst condition's final distance / its initial distance: < 0.10",
+                            [0.08, 0.2, 0.05]) == 0.2
