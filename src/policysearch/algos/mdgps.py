@@ -95,7 +95,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     M, N = traj.diverged.shape
     key, k_init, k_fit, k_traj = jax.random.split(state.key, 4)
     t0 = time.perf_counter()
-    X, ok, keep, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
+    X, _, keep, params, opt_state = guided.start_step(config.policy, task, int(state.iteration), state.policy,
                                                  state.opt_state, state.traj.ctrl, traj, k_init)
     t1 = time.perf_counter()
     lin = guided.linearize_all(config.policy, params, task.observation, X)

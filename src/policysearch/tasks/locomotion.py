@@ -281,7 +281,7 @@ class LeggedLocomotion(PlanarLocomotion):
     def fit_steps(self, X: np.ndarray) -> np.ndarray:
         """No step of a rollout that fell (`Task.fit_steps`): the network's action error at the
         controller's labels was 10-400 times the others' in the 50 steps before the fall, and
-        2-20 times before those (docs/design.md, "Walker")."""
+        up to about 20 times before those (measured on the walker: docs/design.md, "Walker")."""
         return np.broadcast_to(~self.fell(X)[:, None], X.shape[:2])
 
     def metric_extras(self, X, U, condition):
