@@ -386,6 +386,27 @@ class Task(abc.ABC):
         }
 
 
+class CanFall:
+    """What a task whose rollouts can fall derives from its per-step `unhealthy(X [N, T, dX])
+    -> [N, T] bool` (put it before `Task` in the bases): the `fell` extra, and the guided fit
+    without the rollouts that fell (`Task.fit_steps`)."""
+
+    extra_metric_names: ClassVar[tuple[str, ...]] = ("fell",)
+
+    def fell(self, X: np.ndarray) -> np.ndarray:
+        """[N] bool: the rollout was unhealthy at some step."""
+        return self.unhealthy(X).any(axis=-1)
+
+    def metric_extras(self, X, U, condition):
+        return {"fell": self.fell(X).astype(float)}
+
+    def fit_steps(self, X: np.ndarray) -> np.ndarray:
+        """No step of a rollout that fell: the network's action error at the controller's labels
+        was 10-400 times the others' in the 50 steps before the fall, and up to about 20 times
+        before those (measured on the walker: docs/design.md, "Walker")."""
+        return np.broadcast_to(~self.fell(X)[:, None], X.shape[:2])
+
+
 @functools.lru_cache(maxsize=None)
 def _takes_goal(cost_terms) -> bool:
     """Whether a cost_terms function has a fourth parameter (after self, x, u, t)."""

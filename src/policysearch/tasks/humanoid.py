@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, Task, check_ranges, load_model
+from policysearch.tasks.base import CanFall, Condition, Task, check_ranges, load_model
 from policysearch.tasks.locomotion import push_conditions
 
 jnp = lazy("jax.numpy")
@@ -93,7 +93,7 @@ def terrain(config: HumanoidRunConfig, seed: int, nrow: int, ncol: int) -> np.nd
     return config.terrain_height * z * ramp[None, :]
 
 
-class HumanoidRun(Task):
+class HumanoidRun(CanFall, Task):
     name = "humanoid-run"
     version = 0
     metric_name = "distance run before falling (m)"
@@ -180,21 +180,8 @@ class HumanoidRun(Task):
         lo, hi = self.config.healthy_z
         return ~((lo < X[..., 2]) & (X[..., 2] < hi))
 
-    def fell(self, X: np.ndarray) -> np.ndarray:
-        return self.unhealthy(X).any(axis=-1)
-
     def metric(self, X, U, condition):
         bad = self.unhealthy(X)
         end = np.where(bad.any(-1), bad.argmax(-1), X.shape[1] - 1)
         return X[np.arange(X.shape[0]), end, 0] - X[:, 0, 0]
 
-    extra_metric_names = ("fell",)
-
-    def fit_steps(self, X: np.ndarray) -> np.ndarray:
-        """No step of a rollout that fell (`Task.fit_steps`): the network's action error at the
-        controller's labels was 10-400 times the others' in the 50 steps before the fall, and
-        up to about 20 times before those (measured on the walker: docs/design.md, "Walker")."""
-        return np.broadcast_to(~self.fell(X)[:, None], X.shape[:2])
-
-    def metric_extras(self, X, U, condition):
-        return {"fell": self.fell(X).astype(float)}

@@ -50,7 +50,7 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
-from policysearch.tasks.base import Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
+from policysearch.tasks.base import CanFall, Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
@@ -254,7 +254,7 @@ class PlanarLocomotion(Task):
         return self.distance(X)
 
 
-class LeggedLocomotion(PlanarLocomotion):
+class LeggedLocomotion(CanFall, PlanarLocomotion):
     """Hopper and walker: a planar root (x, z, pitch) over legs, which can fall.
 
     `unhealthy` applies Gymnasium's checks (torso height and pitch ranges, and
@@ -271,21 +271,6 @@ class LeggedLocomotion(PlanarLocomotion):
         rest = X[..., 2:]  # Gymnasium's state_vector()[2:]: qpos[2:] and qvel
         bad |= ~np.all((c.healthy_state[0] < rest) & (rest < c.healthy_state[1]), axis=-1)
         return bad
-
-    def fell(self, X: np.ndarray) -> np.ndarray:
-        """[N] bool: the rollout was unhealthy at some step."""
-        return self.unhealthy(X).any(axis=-1)
-
-    extra_metric_names = ("fell",)
-
-    def fit_steps(self, X: np.ndarray) -> np.ndarray:
-        """No step of a rollout that fell (`Task.fit_steps`): the network's action error at the
-        controller's labels was 10-400 times the others' in the 50 steps before the fall, and
-        up to about 20 times before those (measured on the walker: docs/design.md, "Walker")."""
-        return np.broadcast_to(~self.fell(X)[:, None], X.shape[:2])
-
-    def metric_extras(self, X, U, condition):
-        return {"fell": self.fell(X).astype(float)}
 
     def posture_terms(self, x: jax.Array, u: jax.Array) -> dict[str, jax.Array]:
         c = self.config
