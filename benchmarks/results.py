@@ -260,6 +260,20 @@ def page_targets(text: str) -> list[tuple[str, str, str, bool]]:
     return out
 
 
+def tally(rows: list[tuple[str, str, str, bool]]) -> tuple[str, dict[str, dict[str, bool]]]:
+    """The page's one counting rule, from its target rows (`page_targets`): the headline
+    ("**Targets met: A of B lines; C of D targets by at least one of the algorithms.**", a
+    target being a (task, target) pair) and task -> algorithm -> every one of its lines met."""
+    by_target: dict[tuple[str, str], bool] = {}
+    task_met: dict[str, dict[str, bool]] = {}
+    for task, algo, what, met in rows:
+        by_target[task, what] = by_target.get((task, what), False) or met
+        task_met.setdefault(task, {})[algo] = task_met.get(task, {}).get(algo, True) and met
+    count = (f"**Targets met: {sum(m for *_, m in rows)} of {len(rows)} lines; {sum(by_target.values())} of "
+             f"{len(by_target)} targets by at least one of the algorithms.**")
+    return count, task_met
+
+
 def update_page(path: Path, sections: dict[str, list[str]], swim: dict, console: Console) -> None:
     """--into: the tasks' sections replaced in the page at path, then its target count and the
     claims judged on those tasks recomputed from the page's target rows."""
@@ -268,14 +282,7 @@ def update_page(path: Path, sections: dict[str, list[str]], swim: dict, console:
     for task, section in sections.items():
         replace_section(path, section, f"## {task} (", before="## Paper 3, section 5.2")
     text = path.read_text()
-    rows = page_targets(text)
-    by_target: dict[tuple[str, str], bool] = {}
-    task_met: dict[str, dict[str, bool]] = {}
-    for task, algo, what, met in rows:
-        by_target[task, what] = by_target.get((task, what), False) or met
-        task_met.setdefault(task, {})[algo] = task_met.get(task, {}).get(algo, True) and met
-    count = (f"**Targets met: {sum(m for *_, m in rows)} of {len(rows)} lines; {sum(by_target.values())} of "
-             f"{len(by_target)} targets by at least one of the algorithms.**")
+    count, task_met = tally(page_targets(text))
     lines = text.splitlines()
     for i, line in enumerate(lines):
         if line.startswith("**Targets met: "):
@@ -451,9 +458,6 @@ def main(argv=None) -> None:
         "each target line gives the per-seed values (seeds " + ", ".join(map(str, args.seeds)) + ").",
         "",
     ]
-    met_count = [0, 0]
-    by_target: dict[tuple[str, str], bool] = {}  # (task, target) -> met by either algorithm
-    task_met: dict[str, dict[str, bool]] = {}  # task -> algorithm -> every target line met
     swim: dict[str, tuple[float, float]] = {}  # algorithm -> (network's best distance, controllers' best), medians
     sections: dict[str, list[str]] = {}  # task -> its section's lines (for --into)
     for task in args.tasks:
@@ -489,14 +493,10 @@ def main(argv=None) -> None:
             if task == "swimmer" else []
         for algo, runs_rows in results.items():
             judged = target_lines(task, runs_rows, spec)
-            task_met.setdefault(task, {})[algo] = all(met for _, _, met in judged)
             if lqr_rows:
                 swim[algo] = (statistics.median(max(float(r["policy/train_metric"]) for r in rows) for rows in runs_rows),
                               statistics.median(max(float(r["metric"]) for r in rows) for rows in lqr_rows))
             for what, values, met in judged:
-                met_count[0] += met
-                met_count[1] += 1
-                by_target[task, what] = by_target.get((task, what), False) or met
                 worst = worst_of(what, values)
                 lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
                              f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
@@ -507,6 +507,7 @@ def main(argv=None) -> None:
     if into is not None:
         update_page(into, sections, swim, console)
         return
+    count, task_met = tally(page_targets("\n".join(lines)))  # the same rule as --into's
     lines += claims_table(task_met, swim)
     sweep_img = Path(args.write).parent / "img" if args.write else ROOT / "runs" / "bench" / "img"  # the SPEC pages'
     if not args.no_figure1:
@@ -527,9 +528,8 @@ def main(argv=None) -> None:
         lines += figure2.part(ROOT / "runs" / "bench", sweep_img, console, args.figure2_finished_only)
     if not args.no_trpo:
         lines += trpo_part(args, console)
-    lines[4:4] = [f"**Targets met: {met_count[0]} of {met_count[1]} lines; {sum(by_target.values())} of "
-                  f"{len(by_target)} targets by at least one of the algorithms.** The figures come from the code as "
-                  "it is; a missed line is a missed target, not a rounding.", ""]
+    lines[4:4] = [f"{count} The figures come from the code as it is; a missed line is a missed target, not a "
+                  "rounding.", ""]
     emit(lines, args.write, console)
 
 

@@ -324,3 +324,13 @@ def test_the_worst_seed_is_the_lowest_under_a_lower_bound_and_the_highest_under_
     assert results.worst_of("slots inserted (of 4) in each of the last 5 iterations: >= 3", [4, 2, 3]) == 2
     assert results.worst_of("train: worst condition's final distance / its initial distance: < 0.10",
                             [0.08, 0.2, 0.05]) == 0.2
+
+
+def test_one_counting_rule_for_the_headline_and_the_claims():
+    """`tally`, used by --write and --into alike: a line per row, a target met when either
+    algorithm meets it, an algorithm holding a task only when all its lines there are met."""
+    rows = [("peg2d", "gps", "train", False), ("peg2d", "mdgps", "train", True),
+            ("peg2d", "mdgps", "test", False), ("walker", "gps", "standing", True)]
+    count, task_met = results.tally(rows)
+    assert count == "**Targets met: 2 of 4 lines; 2 of 3 targets by at least one of the algorithms.**"
+    assert task_met == {"peg2d": {"gps": False, "mdgps": False}, "walker": {"gps": True}}
