@@ -63,7 +63,9 @@ CONTACT = {"kl_step": 2.0, "min_step_mult": 0.5, "max_step_mult": 1.0}
 # The walker's setting (docs/design.md, "Walker"): a KL step of 0.2 nats per time step, never
 # enlarged (the demonstration is already a good walker); a larger network fitted longer, every
 # point weighed alike, on the last 20 iterations' samples, its last 2000 Adam iterates averaged;
-# gps without the multiplier step (lambda stays at its initial 0.01).
+# gps with a multiplier step of 0.01 instead of the paper's 10: the network's KL to a controller
+# is 1-20 nats per time step here against a cost of about 0.05 per step, so nu = 10 would make the
+# agreement term dwarf the cost after one iteration (docs/design.md, "Walker").
 WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
@@ -75,7 +77,7 @@ SPECS = {
     "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly"),
     "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
     "walker": TaskSpec(20, 200, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
-                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.0}, "mdgps": WALKER_NET | {"sample": "controllers"}}),
+                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"}}),
 }
 ALGOS = ("gps", "mdgps")
 COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
