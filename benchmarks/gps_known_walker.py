@@ -1,7 +1,8 @@
 """`gps-known` (the simulator as a known model) against `gps` and `mdgps` (fitted dynamics) on
 the walker, from the shipped demonstration, at equal simulator steps: a table.
 
-Every run has the same iterations and samples (5 per condition, 2 training conditions), so
+Every run has the same iterations and samples (5 per condition, 2 training conditions) and the
+walker's settings of the results page (`results.SPECS`: the network, nu, the KL step), so
 the sampled steps are equal; `gps-known` also simulates in the model (its `model_steps`:
 each controller's noise-free rollout, linearized every iteration), which the table adds to
 its simulator steps. The finite differences behind each linearization are reported apart
@@ -22,6 +23,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+import results
 from _page import replace_section
 
 from policysearch.run import TrainConfig, read_metrics, train
@@ -33,8 +35,8 @@ HEADING = "## Walker: gps-known against gps and mdgps"
 
 def run(algo: str, seed: int, iterations: int, runs: Path) -> list[dict]:
     out = runs / f"{algo}-s{seed}"
-    train(TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out),
-          console=Console(file=io.StringIO()))
+    train(TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
+                      algo_config=results.algo_config("walker", algo)), console=Console(file=io.StringIO()))
     return read_metrics(out / "metrics.csv")[:iterations]
 
 
@@ -65,8 +67,9 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console) -> lis
     console.print(table)
     lines = [HEADING, "",
              f"`python benchmarks/gps_known_walker.py --iterations {iterations} --seeds "
-             f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, the "
-             "defaults otherwise; the last iteration, median over seeds. Simulator steps are the sampled steps plus "
+             f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, each "
+             "algorithm with the walker's settings of the results page (`benchmarks/results.py`, its heading "
+             "above); the last iteration, median over seeds. Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
              "network's mean-action rollouts that did not fall (nan: all fell).", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]

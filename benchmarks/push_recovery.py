@@ -10,7 +10,8 @@ measures the shipped demonstration's stabilized controller on the same grid for 
 Training pushes: +-300 N and +-400 N (forward and backward) at 1.0 s and 2.0 s; test grid:
 50-500 N (the target's 250, 300, 400, 500 N and smaller ones, to find the largest push the
 planar walker takes), forward and backward, at onsets 1.25, 1.75, 2.25 and 2.75 s (the
-demonstration's gait phases there differ from the training onsets'). Runs go to
+demonstration's gait phases there differ from the training onsets'). The algorithm has the walker's
+settings of the results page (`results.SPECS`). Runs go to
 runs/push-recovery/ALGO-sSEED (finished ones are reused).
 """
 
@@ -26,6 +27,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+import results
 from _page import replace_section
 
 from policysearch import tasks
@@ -74,8 +76,8 @@ def demo_policy(task):
 def trained(algo: str, seed: int, iterations: int, runs: Path, console: Console) -> Path:
     out = runs / f"{algo}-s{seed}"
     console.print(f"training {algo} seed {seed} on 4 pushes ({iterations} iterations) -> {out}")
-    train(TrainConfig(task="walker", task_options=tuple(TRAIN), algo=algo, iterations=iterations, seed=seed, out=out),
-          console=Console(file=io.StringIO()))
+    train(TrainConfig(task="walker", task_options=tuple(TRAIN), algo=algo, iterations=iterations, seed=seed, out=out,
+                      algo_config=results.algo_config("walker", algo)), console=Console(file=io.StringIO()))
     return out
 
 

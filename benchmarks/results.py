@@ -77,7 +77,8 @@ SPECS = {
     "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly"),
     "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
     "walker": TaskSpec(20, 200, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
-                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"}}),
+                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},
+                                    "gps-known": WALKER_NET | {"nu": 0.01}}),  # gps-known: push recovery, its table
 }
 ALGOS = ("gps", "mdgps")
 COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
