@@ -76,7 +76,9 @@ SPECS = {
     "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT),
     "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly"),
     "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
-    "walker": TaskSpec(20, 200, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
+    # 30 iterations: the network first stands at iterations 9-16; 20 left too few to see it hold
+    # (docs/design.md, "Walker": both counts' results are there)
+    "walker": TaskSpec(30, 300, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
                        WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},
                                     "gps-known": WALKER_NET | {"nu": 0.01}}),  # gps-known: push recovery, its table
 }
