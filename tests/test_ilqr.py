@@ -5,6 +5,7 @@ swing-up within torque limits, receding-horizon control, and the `ilqg` planner 
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -326,3 +327,23 @@ def test_the_state_jacobian_shortcut_matches_differentiating_the_tasks_state(nam
     monkeypatch.setattr(type(task), "state_is_qpos_qvel", False)  # the generic path: differences of task.state
     slow = plant._state_jacobian(d, traj.states[3])
     np.testing.assert_allclose(fast, slow, atol=1e-7)
+
+
+def test_gps_known_without_planning_starts_from_the_task_s_own_controllers():
+    """plan_iterations 0: the initial controllers are the task's (as `gps` starts from), not
+    the backward pass's feedback around their rollout; with planning they differ."""
+    import importlib
+
+    from policysearch.config import GPSConfig, GPSKnownConfig
+
+    gps_known, gps = (importlib.import_module(f"policysearch.algos.{m}") for m in ("gps_known", "gps"))
+    task = tasks.make("pointmass-v0")
+    key = jax.random.PRNGKey(0)
+    plain = gps.init(GPSConfig(), task, key).traj.ctrl
+    kept = gps_known.init(GPSKnownConfig(), task, key)
+    for a, b in zip(kept.traj.ctrl, plain):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(kept.model_steps) == 0
+    planned = gps_known.init(GPSKnownConfig(plan_iterations=3), task, key)
+    assert not np.allclose(np.asarray(planned.traj.ctrl.k), np.asarray(plain.k))
+    assert int(planned.model_steps) > 0

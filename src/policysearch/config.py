@@ -483,7 +483,9 @@ class GPSKnownConfig(GPSConfig):
 
     traj: TrajConfig = TrajConfig(prior="none")  # KL step, initial controllers (no dynamics fit: no prior)
     planner: ILQRConfig = ILQRConfig()  # the initial trajectory optimization and the derivatives
-    plan_iterations: int = 0  # iLQR iterations from each initial controller before the first samples (docs/design.md)
+    # iLQR iterations from each initial controller before the first samples; 0: the task's initial
+    # controller unchanged, e.g. the walker's stabilized demonstration (docs/design.md)
+    plan_iterations: int = 0
     dyn_noise: float = 1e-6  # isotropic noise of the known dynamics (the LQR's marginals need one)
 
     def __post_init__(self):

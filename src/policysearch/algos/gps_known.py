@@ -11,7 +11,10 @@ Levine & Abbeel 2014's Algorithm 1) with two changes:
    walker's stabilized demonstration; else `lqr`'s) is rolled out in the model and improved
    by `plan_iterations` of iLQR (`policysearch.ilqr`); the plan with the backward pass's
    feedback around it, u = U + K (x - X), becomes the controller, with the initial
-   controller's covariance;
+   controller's covariance. With plan_iterations 0 (the default) the initial controller is
+   kept as it is: the backward pass's feedback of the raw task cost is not the
+   demonstration's stabilizing feedback (on the walker its noisy rollouts fell in 35% of 40
+   against 5% for the demonstration's own);
 2. every iteration the C-step's dynamics are MuJoCo's derivatives along each controller's
    noise-free rollout (`ilqr.known_dynamics`), not a fit to the samples.
 
@@ -84,6 +87,8 @@ def _as_controller(plant: ilqr.Plant, traj: ilqr.Trajectory, K_s: np.ndarray, G:
 
 def init(config: Config, task, key: jax.Array) -> State:
     base = gps.init(config, task, key)
+    if config.plan_iterations == 0:  # the task's initial controllers as they are (docs/design.md)
+        return State(*base, model_steps=jnp.asarray(0))
     ctrls, steps = [], 0
     for m, plant in enumerate(_plants(config, task)):
         c0 = jax.tree.map(lambda a: np.asarray(a[m]), base.traj.ctrl)
