@@ -406,7 +406,7 @@ class PhasePolicy:
     for velocities; then u = U_tau + K_tau (x - X_tau) with the unobserved root position's
     difference set to 0 (the gait may run ahead or behind), clipped to [-1, 1]. A sampler
     policy (`policy(t, x, noise)`, t unused) that a network can imitate, since it depends on the
-    observation alone (docs/design.md, "Walker, not solved"). Shapes: X [T, dX], U [T, dU],
+    observation alone (docs/design.md, "Walker"). Shapes: X [T, dX], U [T, dU],
     K [T, dU, dX]; obs_idx [dO], the first n_pos of them positions."""
 
     def __init__(self, X, U, K, obs_idx, n_pos: int, velocity_weight: float = 0.05, action_std: float = 0.0):
