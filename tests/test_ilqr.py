@@ -297,15 +297,54 @@ def test_known_dynamics_are_the_linear_models_own():
     np.testing.assert_array_equal(dyn.x0_mu, traj.X[0])
 
 
-def test_gps_known_trains_a_network_on_pointmass_and_resumes_exactly(tmp_path):
+def test_known_dynamics_at_several_trajectories_average_them_with_the_residuals_as_noise():
+    rng = np.random.default_rng(0)
+    # linear: every linearization is the model's, the residuals vanish, the start is their mean
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    starts = [plant.start.copy() for _ in range(3)]
+    for s in starts:
+        s[1:3] += 0.1 * rng.normal(size=2)  # qpos, qvel after the time
+    trajs = [plant.rollout(rng.normal(size=(task.T, 1)), start=s) for s in starts]
+    dyn = ilqr.known_dynamics(plant, trajs, noise=1e-6)
+    A, B = task.analytic()
+    np.testing.assert_allclose(dyn.F[:-1], np.broadcast_to(np.concatenate([A, B], 1), dyn.F[:-1].shape), atol=1e-7)
+    np.testing.assert_allclose(dyn.D[:-1], np.broadcast_to(1e-6 * np.eye(task.dX), dyn.D[:-1].shape), atol=1e-12)
+    X0 = np.stack([t.X[0] for t in trajs])
+    np.testing.assert_allclose(dyn.x0_mu, X0.mean(0))
+    np.testing.assert_allclose(dyn.x0_sigma, np.cov(X0.T, bias=True) + 1e-6 * np.eye(task.dX), atol=1e-12)
+    # nonlinear: F is the mean of the trajectories' own linearizations, f and D the mean and the
+    # covariance of what that mean model leaves unexplained
+    task = Pendulum()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    trajs = [plant.rollout(0.5 * rng.normal(size=(task.T, 1))) for _ in range(4)]
+    dyn = ilqr.known_dynamics(plant, trajs, noise=1e-6)
+    own = [ilqr.known_dynamics(plant, t, noise=1e-6) for t in trajs]
+    np.testing.assert_allclose(dyn.F, np.mean([d.F for d in own], 0), atol=1e-12)
+    assert np.abs(own[0].F[:-1] - own[1].F[:-1]).max() > 1e-3  # the trajectories do linearize differently
+    t = task.T // 2
+    r = np.stack([tr.X[t + 1] - dyn.F[t] @ np.concatenate([tr.X[t], tr.U[t]]) for tr in trajs])
+    np.testing.assert_allclose(dyn.f[t], r.mean(0), atol=1e-12)
+    np.testing.assert_allclose(dyn.D[t], np.cov(r.T, bias=True) + 1e-6 * np.eye(task.dX), atol=1e-12)
+    spread = np.linalg.eigvalsh(dyn.D[:-1] - 1e-6 * np.eye(task.dX)).max()
+    assert spread > 1e-8, spread  # the noise is the trajectories' spread, not only the floor
+
+
+@pytest.mark.parametrize("linearize", ["mean", "samples"])
+def test_gps_known_trains_a_network_on_pointmass_and_resumes_exactly(tmp_path, linearize):
     from policysearch.config import GPSKnownConfig
 
-    cfg = GPSKnownConfig(plan_iterations=10)  # the initial controllers optimized by iLQR first
+    # the initial controllers optimized by iLQR first
+    cfg = GPSKnownConfig(plan_iterations=10, linearize=linearize)
     train(TrainConfig(task="pointmass-v0", algo="gps-known", iterations=3, seed=0, out=tmp_path / "a",
                       algo_config=cfg))
     rows = read_metrics(tmp_path / "a" / "metrics.csv")
     steps = [int(r["model_steps"]) for r in rows]
-    assert steps[0] > 0 and all(b > a for a, b in zip(steps, steps[1:]))  # the model's rollouts are counted
+    assert steps[0] > 0  # the plans' rollouts are counted; each iteration's mean rollout too,
+    if linearize == "mean":  # but the samples are linearized where they are: no model rollout
+        assert all(b > a for a, b in zip(steps, steps[1:]))
+    else:
+        assert len(set(steps)) == 1
     assert int(rows[-1]["samples"]) == 3 * 4 * 5  # and the samples apart from them
     # the network alone, on the training starts and on starts it never saw
     assert float(rows[-1]["policy/train_metric"]) < 0.02 and float(rows[-1]["policy/test_metric"]) < 0.02

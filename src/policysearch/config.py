@@ -487,6 +487,10 @@ class GPSKnownConfig(GPSConfig):
     # controller unchanged, e.g. the walker's stabilized demonstration (docs/design.md)
     plan_iterations: int = 0
     dyn_noise: float = 1e-6  # isotropic noise of the known dynamics (the LQR's marginals need one)
+    # where the model is linearized each iteration: along each controller's noise-free rollout
+    # ("mean"), or at every sample's states, averaged, with the residuals' covariance as the
+    # noise ("samples"; docs/maths.md sec. 4.3)
+    linearize: Literal["mean", "samples"] = "mean"
 
     def __post_init__(self):
         super().__post_init__()

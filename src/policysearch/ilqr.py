@@ -484,25 +484,44 @@ def controller_gains(plant: Plant, traj: Trajectory, K_s: np.ndarray, G: np.ndar
     return K, traj.U - np.einsum("tux,tx->tu", K, traj.X)
 
 
-def known_dynamics(plant: Plant, traj: Trajectory, noise: float = 1e-6, t0: int = 0) -> LinearDynamics:
+def known_dynamics(plant: Plant, traj: Trajectory | list[Trajectory], noise: float = 1e-6,
+                   t0: int = 0) -> LinearDynamics:
     """The model's linearization along `traj` in the task's state x, as the LQR family's
     dynamics: x_{t+1} = F_t [x_t; u_t] + f_t with F_t = [G_{t+1} A_t G_t^+, G_{t+1} B_t] (G = dx/ds;
     the identity for tasks whose state is MuJoCo's), f_t through the plan's own next state,
     and a small isotropic noise D_t = noise I (the model is deterministic; the LQR's Gaussian
     marginals need a positive covariance). NumPy arrays: F [T, dX, dX+dU], f [T, dX],
-    D [T, dX, dX], x0 [dX], x0_sigma [dX, dX]; step T-1 has no successor (zeros)."""
-    A, B, G = plant.linearize(traj, t0)
-    T, dX = traj.X.shape
-    Gp = np.linalg.pinv(G)  # [T, nS, dX]
-    F = np.zeros((T, dX, dX + traj.U.shape[1]))
-    F[:-1, :, :dX] = G[1:] @ A[:-1] @ Gp[:-1]
-    F[:-1, :, dX:] = G[1:] @ B[:-1]
-    Z = np.concatenate([traj.X, traj.U], axis=1)
+    D [T, dX, dX], x0 [dX], x0_sigma [dX, dX]; step T-1 has no successor (zeros).
+
+    Given several trajectories (e.g. the samples of a controller, with their MuJoCo states),
+    F_t is the mean of their linearizations, f_t the mean of their residuals
+    x_{t+1} - F_t z_t, and D_t the residuals' covariance plus noise I: the linear model of
+    the states actually visited, which averages the two sides of a contact in proportion to
+    how often each is visited, as a fit to the samples does (docs/maths.md sec. 4.3). With one
+    trajectory it is the linearization above."""
+    trajs = [traj] if isinstance(traj, Trajectory) else list(traj)
+    if not trajs:
+        raise ValueError("known_dynamics needs at least one trajectory")
+    T, dX = trajs[0].X.shape
+    dU = trajs[0].U.shape[1]
+    F = np.zeros((T, dX, dX + dU))
+    for tr in trajs:
+        A, B, G = plant.linearize(tr, t0)
+        Gp = np.linalg.pinv(G)  # [T, nS, dX]
+        F[:-1, :, :dX] += G[1:] @ A[:-1] @ Gp[:-1]
+        F[:-1, :, dX:] += G[1:] @ B[:-1]
+    F /= len(trajs)
+    X = np.stack([tr.X for tr in trajs])  # [N, T, dX]
+    Z = np.concatenate([X, np.stack([tr.U for tr in trajs])], axis=2)  # [N, T, dX+dU]
+    resid = X[:, 1:] - np.einsum("txz,ntz->ntx", F[:-1], Z[:, :-1])  # [N, T-1, dX]
     f = np.zeros((T, dX))
-    f[:-1] = traj.X[1:] - np.einsum("txz,tz->tx", F[:-1], Z[:-1])
+    f[:-1] = resid.mean(0)
+    dev = resid - f[None, :-1]
     D = np.zeros((T, dX, dX))
-    D[:-1] = noise * np.eye(dX)
-    return LinearDynamics(F, f, D, traj.X[0].copy(), noise * np.eye(dX))
+    D[:-1] = np.einsum("nti,ntj->tij", dev, dev) / len(trajs) + noise * np.eye(dX)
+    x0 = X[:, 0].mean(0)
+    d0 = X[:, 0] - x0
+    return LinearDynamics(F, f, D, x0, d0.T @ d0 / len(trajs) + noise * np.eye(dX))
 
 
 class MPCResult(NamedTuple):

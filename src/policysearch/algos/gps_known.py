@@ -15,8 +15,10 @@ Levine & Abbeel 2014's Algorithm 1) with two changes:
    kept as it is: the backward pass's feedback of the raw task cost is not the
    demonstration's stabilizing feedback (on the walker its noisy rollouts fell in 35% of 40
    against 5% for the demonstration's own);
-2. every iteration the C-step's dynamics are MuJoCo's derivatives along each controller's
-   noise-free rollout (`ilqr.known_dynamics`), not a fit to the samples.
+2. every iteration the C-step's dynamics are MuJoCo's derivatives, not a fit to the
+   samples: along each controller's noise-free rollout (`linearize="mean"`), or at the
+   samples' own states, averaged, with their residuals' covariance as the dynamics' noise
+   (`linearize="samples"`; `ilqr.known_dynamics`).
 
 The samples (the network's training data and the cost expansion's points) are rollouts of
 the controllers, counted in `samples` and `env_steps` as for `gps`; the model's own rollouts
@@ -107,19 +109,37 @@ def init(config: Config, task, key: jax.Array) -> State:
     return State(*base._replace(traj=traj), model_steps=jnp.asarray(steps))
 
 
-def known_dynamics(config: Config, task, state: State) -> tuple[LinearDynamics, int]:
-    """MuJoCo's linearization along every controller's mean, stacked [M, ...], and the model
-    steps it took."""
-    dyns = []
+def collect(config: Config, task, state: State, sampler, key: jax.Array):
+    """config.samples rollouts of each controller; with linearize="samples" their MuJoCo
+    states too (the linearization's points)."""
+    return sampler.sample(task, policy(config, state, task), task.train_conditions, config.samples, key,
+                          record=config.linearize == "samples")
+
+
+def _sample_trajectories(batch, m: int) -> list[ilqr.Trajectory]:
+    """Condition m's samples that did not diverge, as the planner's trajectories."""
+    T = batch.X.shape[2]
+    return [ilqr.Trajectory(batch.X[m, n], batch.U[m, n], batch.U[m, n], batch.physics[m, n], np.zeros(T), False)
+            for n in range(batch.X.shape[1]) if not batch.diverged[m, n]]
+
+
+def known_dynamics(config: Config, task, state: State, batch=None) -> tuple[LinearDynamics, int]:
+    """MuJoCo's linearization, stacked [M, ...], and the model steps it took: along every
+    controller's mean (linearize="mean"), or at the samples' states (linearize="samples";
+    the batch's recorded physics; no model rollout, so no model steps)."""
+    dyns, steps = [], 0
     for m, plant in enumerate(_plants(config, task)):
         ctrl = jax.tree.map(lambda a: np.asarray(a[m]), state.traj.ctrl)
-        dyns.append(ilqr.known_dynamics(plant, _mean_rollout(plant, ctrl), config.dyn_noise))
-    return LinearDynamics(*(np.stack(p) for p in zip(*dyns))), len(dyns) * task.T
+        at = _sample_trajectories(batch, m) if config.linearize == "samples" and batch is not None else []
+        if not at:  # the mean (also where every sample diverged)
+            at, steps = [_mean_rollout(plant, ctrl)], steps + task.T
+        dyns.append(ilqr.known_dynamics(plant, at, config.dyn_noise))
+    return LinearDynamics(*(np.stack(p) for p in zip(*dyns))), steps
 
 
 def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     t0 = time.perf_counter()
-    known, steps = known_dynamics(config, task, state)
+    known, steps = known_dynamics(config, task, state, batch)
     t_dyn = time.perf_counter() - t0
     new, metrics = gps.step(config, task, _gps_state(state), batch, known=jax.device_put(known))
     model_steps = int(state.model_steps) + steps
