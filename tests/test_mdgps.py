@@ -36,6 +36,10 @@ def test_fit_matches_a_linear_controller_and_sets_the_noise_from_the_precision()
     loss = pol.weighted_loss(cfg, params, obs, target.at[:200].add(100.0), prec, w)
     assert float(loss) == pytest.approx(float(pol.weighted_loss(cfg, params, obs[200:], target[200:], prec[200:],
                                                                 jnp.ones(200))))
+    # not even where they are not finite (a fallen walker's states: its steps after the fall are
+    # left out of the fit, and its tumbling overflows the squared error)
+    wild = target.at[:100].set(jnp.inf).at[100:200].set(1e30)
+    assert float(pol.weighted_loss(cfg, params, obs.at[:50].set(jnp.nan), wild, prec, w)) == pytest.approx(float(loss))
 
 
 def test_linearization_of_a_linear_policy_is_exact():

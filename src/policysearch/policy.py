@@ -143,10 +143,12 @@ def weighted_loss(config: PolicyConfig, params: PolicyParams, obs: Array, target
 
     Args:
       obs: [n, dO]; target: [n, dU]; prec: [n, dU, dU]; weight: [n].
+
+    Points of weight 0 do not count, whatever their values (inf or NaN included).
     """
-    d = mean(config, params, obs) - target
+    d = jnp.where((weight > 0)[:, None], mean(config, params, obs) - target, 0.0)
     per_point = jnp.einsum("nu,nuv,nv->n", d, prec, d)
-    return jnp.sum(weight * per_point) / jnp.maximum(jnp.sum(weight), 1e-12)
+    return jnp.sum(jnp.where(weight > 0, weight * per_point, 0.0)) / jnp.maximum(jnp.sum(weight), 1e-12)
 
 
 def optimizer(config: PolicyConfig) -> optax.GradientTransformation:
