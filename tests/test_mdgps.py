@@ -397,3 +397,28 @@ def test_tail_averaging_returns_the_mean_of_the_last_iterates():
     assert float(tail[3]) < float(last[3])  # the loss after, over all points
     with pytest.raises(ValueError, match=r"policy.average=1.5 is out of range"):
         pol.PolicyConfig(average=1.5)
+
+
+@pytest.mark.parametrize("name", ["mdgps", "gps"])
+def test_an_iteration_with_nothing_to_fit_keeps_the_network_and_says_so(name):
+    """Every rollout diverged (on the walker: every one fell): no fit, NaN losses, an event."""
+    import importlib
+
+    from policysearch import tasks
+    from policysearch.sampler import LockstepSampler
+
+    algo = importlib.import_module(f"policysearch.algos.{name}")
+    task = tasks.make("pointmass")
+    cfg = algo.Config(policy=pol.PolicyConfig(steps=10))
+    state = algo.init(cfg, task, jax.random.PRNGKey(0))
+    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
+                                    jax.random.PRNGKey(1))
+    state, metrics = algo.step(cfg, task, state, traj)  # a normal first iteration
+    assert "policy:no_usable_samples" not in metrics["events"] and np.isfinite(metrics["policy/loss_after"])
+    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
+                                    jax.random.PRNGKey(2))
+    new, metrics = algo.step(cfg, task, state, traj._replace(diverged=np.ones_like(traj.diverged)))
+    assert "policy:no_usable_samples" in metrics["events"]
+    assert np.isnan(metrics["policy/loss_before"]) and np.isnan(metrics["policy/loss_after"])
+    for a, b in zip(jax.tree.leaves(new.policy), jax.tree.leaves(state.policy)):
+        np.testing.assert_array_equal(a, b)
