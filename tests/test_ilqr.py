@@ -386,3 +386,19 @@ def test_gps_known_without_planning_starts_from_the_task_s_own_controllers():
     planned = gps_known.init(GPSKnownConfig(plan_iterations=3), task, key)
     assert not np.allclose(np.asarray(planned.traj.ctrl.k), np.asarray(plain.k))
     assert int(planned.model_steps) > 0
+
+
+def test_gps_known_at_the_samples_needs_their_mujoco_states():
+    import importlib
+
+    from policysearch.config import GPSKnownConfig
+    from policysearch.sampler import LockstepSampler
+
+    gps_known = importlib.import_module("policysearch.algos.gps_known")
+    task = tasks.make("pointmass-v0")
+    cfg = GPSKnownConfig(linearize="samples")
+    state = gps_known.init(cfg, task, jax.random.PRNGKey(0))
+    traj = LockstepSampler().sample(task, gps_known.policy(cfg, state, task), task.train_conditions, 2,
+                                    jax.random.PRNGKey(1))  # not recorded
+    with pytest.raises(gps_known.Error, match="needs the samples' MuJoCo states"):
+        gps_known.known_dynamics(cfg, task, state, traj)

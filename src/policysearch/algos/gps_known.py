@@ -118,6 +118,9 @@ def collect(config: Config, task, state: State, sampler, key: jax.Array):
 
 def _sample_trajectories(batch, m: int) -> list[ilqr.Trajectory]:
     """Condition m's samples that did not diverge, as the planner's trajectories."""
+    if batch.physics is None:
+        raise Error("gps-known with linearize='samples' needs the samples' MuJoCo states; this sampler did not "
+                    "record them (record=True)")
     T = batch.X.shape[2]
     return [ilqr.Trajectory(batch.X[m, n], batch.U[m, n], batch.U[m, n], batch.physics[m, n], np.zeros(T), False)
             for n in range(batch.X.shape[1]) if not batch.diverged[m, n]]
