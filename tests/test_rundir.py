@@ -380,6 +380,17 @@ def test_ctrl_c_is_one_line_that_says_what_is_saved(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
 
 
+def test_ctrl_c_while_stderr_is_redirected_still_says_so():
+    """Option parsing captures stderr; a Ctrl-C landing there still prints its line (it once
+    exited 130 silently, a timing-dependent failure of the test above)."""
+    code = ("import contextlib, io\n"
+            "from policysearch import cli\n"
+            "with contextlib.redirect_stderr(io.StringIO()):\n"
+            "    cli._on_interrupt(2, None)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130 and r.stderr.strip() == "policysearch: interrupted", r.stderr
+
+
 def test_ctrl_c_before_the_first_iteration_says_nothing_was_saved(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "policysearch.cli", "train", "--iterations", "50", "--out", str(out)]

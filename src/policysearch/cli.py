@@ -344,8 +344,11 @@ def _on_interrupt(signum, frame) -> None:
     try:
         describe = getattr(run, "interrupt_message", None)
         message = describe() if describe is not None else "interrupted"
-        sys.stderr.write(f"policysearch: {message}\n")
-        sys.stderr.flush()
+        # the process's own stderr: sys.stderr may be redirected at this moment (option parsing
+        # captures tyro's errors), and os._exit would drop what was written there
+        stream = sys.__stderr__ or sys.stderr
+        stream.write(f"policysearch: {message}\n")
+        stream.flush()
     finally:
         os._exit(130)
 
