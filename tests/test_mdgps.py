@@ -107,20 +107,28 @@ def test_render_shows_the_learned_network(pointmass_run, tmp_path):
     assert frames.shape[0] == 50 and frames.shape[2] == 4 * 64  # T frames, the 4 training starts side by side
 
 
-def test_a_nonfinite_policy_fit_keeps_the_last_network_and_is_logged():
-    """An absurd learning rate makes the S-step's network non-finite: it is not kept."""
+def _after_one_iteration(algo):
+    """pointmass, `algo` (a module) with a 10-step fit, its state after one normal iteration,
+    and the next iteration's rollouts."""
     from policysearch import tasks
     from policysearch.sampler import LockstepSampler
 
     task = tasks.make("pointmass")
-    cfg = mdgps.Config(policy=pol.PolicyConfig(steps=10))
-    state = mdgps.init(cfg, task, jax.random.PRNGKey(0))
-    traj = LockstepSampler().sample(task, mdgps.policy(cfg, state, task), task.train_conditions, cfg.samples,
+    cfg = algo.Config(policy=pol.PolicyConfig(steps=10))
+    state = algo.init(cfg, task, jax.random.PRNGKey(0))
+    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
                                     jax.random.PRNGKey(1))
-    state, _ = mdgps.step(cfg, task, state, traj)  # a normal first iteration
-    broken = mdgps.Config(policy=pol.PolicyConfig(steps=10, lr=1e300))
-    traj = LockstepSampler().sample(task, mdgps.policy(cfg, state, task), task.train_conditions, cfg.samples,
+    state, metrics = algo.step(cfg, task, state, traj)
+    assert "policy:" not in metrics["events"] and np.isfinite(metrics["policy/loss_after"])
+    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
                                     jax.random.PRNGKey(2))
+    return task, cfg, state, traj
+
+
+def test_a_nonfinite_policy_fit_keeps_the_last_network_and_is_logged():
+    """An absurd learning rate makes the S-step's network non-finite: it is not kept."""
+    task, _, state, traj = _after_one_iteration(mdgps)
+    broken = mdgps.Config(policy=pol.PolicyConfig(steps=10, lr=1e300))
     new, metrics = mdgps.step(broken, task, state, traj)
     assert "policy:nonfinite_fit" in metrics["events"]
     for a, b in zip(jax.tree.leaves(new.policy), jax.tree.leaves(state.policy)):
@@ -404,19 +412,8 @@ def test_an_iteration_with_nothing_to_fit_keeps_the_network_and_says_so(name):
     """Every rollout diverged (on the walker: every one fell): no fit, NaN losses, an event."""
     import importlib
 
-    from policysearch import tasks
-    from policysearch.sampler import LockstepSampler
-
     algo = importlib.import_module(f"policysearch.algos.{name}")
-    task = tasks.make("pointmass")
-    cfg = algo.Config(policy=pol.PolicyConfig(steps=10))
-    state = algo.init(cfg, task, jax.random.PRNGKey(0))
-    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
-                                    jax.random.PRNGKey(1))
-    state, metrics = algo.step(cfg, task, state, traj)  # a normal first iteration
-    assert "policy:no_usable_samples" not in metrics["events"] and np.isfinite(metrics["policy/loss_after"])
-    traj = LockstepSampler().sample(task, algo.policy(cfg, state, task), task.train_conditions, cfg.samples,
-                                    jax.random.PRNGKey(2))
+    task, cfg, state, traj = _after_one_iteration(algo)
     new, metrics = algo.step(cfg, task, state, traj._replace(diverged=np.ones_like(traj.diverged)))
     assert "policy:no_usable_samples" in metrics["events"]
     assert np.isnan(metrics["policy/loss_before"]) and np.isnan(metrics["policy/loss_after"])

@@ -477,7 +477,7 @@ class GPSConfig:
 @dataclasses.dataclass(frozen=True)
 class GPSKnownConfig(GPSConfig):
     """`gps-known`: guided policy search with the simulator as a known model (Levine & Koltun
-    2013, 2014; docs/maths.md sec. 4.3): each condition's initial controller (the walker's
+    2013, 2014; docs/maths.md sec. 3.6): each condition's initial controller (the walker's
     demonstration) is optimized by iLQR first; then `gps`'s iterations, with the local
     dynamics taken from MuJoCo's derivatives along each controller's mean instead of a fit."""
 
@@ -489,7 +489,7 @@ class GPSKnownConfig(GPSConfig):
     dyn_noise: float = 1e-6  # isotropic noise of the known dynamics (the LQR's marginals need one)
     # where the model is linearized each iteration: along each controller's noise-free rollout
     # ("mean"), or at every sample's states, averaged, with the residuals' covariance as the
-    # noise ("samples"; docs/maths.md sec. 4.3)
+    # noise ("samples"; docs/maths.md sec. 3.6)
     linearize: Literal["mean", "samples"] = "mean"
 
     def __post_init__(self):

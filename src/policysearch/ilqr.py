@@ -497,7 +497,7 @@ def known_dynamics(plant: Plant, traj: Trajectory | list[Trajectory], noise: flo
     F_t is the mean of their linearizations, f_t the mean of their residuals
     x_{t+1} - F_t z_t, and D_t the residuals' covariance plus noise I: the linear model of
     the states actually visited, which averages the two sides of a contact in proportion to
-    how often each is visited, as a fit to the samples does (docs/maths.md sec. 4.3). With one
+    how often each is visited, as a fit to the samples does (docs/maths.md sec. 3.6). With one
     trajectory it is the linearization above."""
     trajs = [traj] if isinstance(traj, Trajectory) else list(traj)
     if not trajs:

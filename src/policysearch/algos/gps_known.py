@@ -1,6 +1,6 @@
 """`gps-known`: guided policy search with the simulator as a known model (Levine & Koltun 2013,
 "Guided policy search", and 2014, "Learning complex neural network policies with trajectory
-optimization"; docs/maths.md sec. 4.3).
+optimization"; docs/maths.md sec. 3.6).
 
 Paper 2's recipe is to optimize trajectories from a demonstration with the known dynamics,
 train the network on samples around them, and reoptimize the trajectories so that they agree
