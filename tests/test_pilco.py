@@ -2,6 +2,8 @@
 against Monte Carlo, the cubature rule and the propagation against analytic answers, the
 choice of training points; then `pilco` learning on pointmass, resuming exactly."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -152,7 +154,9 @@ def test_pilco_learns_pointmass_and_resumes_exactly(tmp_path):
     # the model's prediction of the controller it sampled is near what the samples cost
     assert abs(float(rows[-1]["predicted_before"]) - costs[-1]) < 0.3 * costs[-1], rows[-1]
     assert [int(r["samples"]) for r in rows] == [20, 40, 60]  # 4 conditions x 5
-    # stopped after iteration 1 and resumed: iteration 2 is the uninterrupted run's
+    # stopped after iteration 1 and resumed: iteration 2 is the uninterrupted run's, and the
+    # conditions optimized one after another give what they gave side by side (threads)
+    kw["algo_config"] = dataclasses.replace(cfg, threads=1)
     train(TrainConfig(iterations=1, out=tmp_path / "b", **kw))
     train(TrainConfig(iterations=2, out=tmp_path / "b", **kw))
     assert metric_columns_equal(rows[:2], read_metrics(tmp_path / "b" / "metrics.csv"))

@@ -290,11 +290,15 @@ class PILCOConfig(InitialControllerConfig):
     # tasks' unbounded costs (not PILCO's saturating one) chases the GP's errors
     risk: float = 1.0  # weight of the predicted cost's standard deviation per step (docs/design.md: 0 exploits the model on the swimmer)
     min_state_var: float = 1e-6  # floor of the initial state covariance's diagonal
+    # conditions whose controllers are optimized at once, each in a thread of its own (the
+    # compiled optimization releases the GIL); 0: one per core. The result does not depend on it.
+    threads: int = 0
 
     def __post_init__(self):
         super().__post_init__()
         _check(self.section, self, [
             ("samples", self.samples >= 1, ">= 1"),
+            ("threads", self.threads >= 0, ">= 0"),
             ("max_points", self.max_points >= 2, ">= 2"),
             ("recent_frac", 0 <= self.recent_frac <= 1, "in [0, 1]"),
             ("buffer_points", self.buffer_points >= self.max_points, ">= max_points"),

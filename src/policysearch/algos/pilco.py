@@ -21,7 +21,9 @@ that ends non-finite is started again from the data's spread (`gp:refit`).
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import NamedTuple
 
@@ -221,11 +223,10 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     ctrl = jax.tree.map(np.asarray, state.ctrl)
     K, k = ctrl.K.copy(), ctrl.k.copy()
     tp = time.perf_counter()
-    for m in range(M):
-        out[f"cond{m}/predicted"] = out[f"cond{m}/predicted_before"] = float("nan")
+    def improve(m: int):
+        """Condition m's optimized (K, k, J before, J after), or None without a model or a start."""
         if model is None or len(starts[m]) == 0:
-            events.append(f"cond{m}:no_model" if model is None else f"cond{m}:all_diverged")
-            continue
+            return None
         x0 = starts[m]
         mu0 = x0.mean(axis=0)
         S0 = np.cov(x0.T, bias=True).reshape(task.dX, task.dX) if len(x0) > 1 else np.zeros((task.dX, task.dX))
@@ -234,8 +235,21 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
         Km, km, J0, J1 = optimize(task.cost, goal, model, jnp.asarray(K[m]), jnp.asarray(k[m]),
                                   jnp.asarray(ctrl.S[m]), jnp.asarray(mu0), jnp.asarray(S0), config.policy_iters,
                                   config.risk)
-        Km, km = np.asarray(Km), np.asarray(km)
-        out[f"cond{m}/predicted_before"], out[f"cond{m}/predicted"] = float(J0), float(J1)
+        return np.asarray(Km), np.asarray(km), float(J0), float(J1)
+
+    workers = min(M, config.threads or os.cpu_count() or 1)
+    if workers > 1:  # the conditions are independent: each optimization in a thread of its own
+        with ThreadPoolExecutor(workers) as pool:
+            results = list(pool.map(improve, range(M)))
+    else:
+        results = [improve(m) for m in range(M)]
+    for m, res in enumerate(results):
+        out[f"cond{m}/predicted"] = out[f"cond{m}/predicted_before"] = float("nan")
+        if res is None:
+            events.append(f"cond{m}:no_model" if model is None else f"cond{m}:all_diverged")
+            continue
+        Km, km, J0, J1 = res
+        out[f"cond{m}/predicted_before"], out[f"cond{m}/predicted"] = J0, J1
         if not (np.all(np.isfinite(Km)) and np.all(np.isfinite(km)) and np.isfinite(float(J1))):
             events.append(f"cond{m}:nonfinite")
             continue
