@@ -219,6 +219,19 @@ def memory_bytes(config, task) -> int:
     return core + past * (8 * task.dX + per_step)
 
 
+def s_step(config: pol.PolicyConfig, observe, params, opt_state, ctrl: LinearGaussian, X_fit, use_fit, keep, key,
+           weight=None, entropy_penalty=0.0) -> tuple[tuple, list[str]]:
+    """The S-step of `mdgps` and `gps`: `fit_policy` on X_fit/use_fit (this iteration's samples
+    and the buffer's) toward ctrl, kept only where it is finite (`keep_finite_fit`). An
+    iteration none of whose steps is usable (keep [M, N, T] all False: every rollout diverged
+    or, on the walker, fell) has nothing new to fit: the network as it was, NaN losses and the
+    event "policy:no_usable_samples". Returns ((params, opt_state, before, after), events)."""
+    if not bool(jnp.any(keep)):
+        return (params, opt_state, float("nan"), float("nan")), ["policy:no_usable_samples"]
+    fit = fit_policy(config, observe, params, opt_state, ctrl, X_fit, use_fit, key, weight, entropy_penalty)
+    return keep_finite_fit((params, opt_state), fit)
+
+
 def keep_finite_fit(old, new) -> tuple[tuple, list[str]]:
     """(params, opt_state, before, after) of a fit, or the old network and state with the
     event "policy:nonfinite_fit" when the fit produced a non-finite number."""

@@ -114,12 +114,9 @@ def step(config: Config, task, state: State, traj: Trajectories, known=None) -> 
     local_lqr.check_no_pd(config.traj, conds, info, Error)
     t2 = time.perf_counter()
     X_fit, use_fit = guided.with_buffer(state.buffer, X, keep)
-    # nan and an event: every rollout of the iteration fell or diverged, nothing new to fit
-    events, before, after = ["policy:no_usable_samples"], float("nan"), float("nan")
-    if bool(keep.any()):
-        fit = guided.fit_policy(config.policy, observe, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit, state.lam,
-                                config.entropy_penalty)
-        (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
+    (params, opt_state, before, after), events = guided.s_step(
+        config.policy, observe, params, opt_state, ts.ctrl, X_fit, use_fit, keep, k_fit, state.lam,
+        config.entropy_penalty)
     kl = guided.policy_kl(config.policy, params, observe, ts.ctrl, X, keep)  # [M, T]
     # A condition whose update was rejected (its controller fell back) keeps its multipliers:
     # the KL to a fallen-back controller at the new samples measures the rejection, not the

@@ -111,11 +111,8 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
     t2 = time.perf_counter()
     # S-step on every condition's samples toward its (new, or fallen-back) controller.
     X_fit, use_fit = guided.with_buffer(state.buffer, X, keep)  # and the last policy_buffer - 1 iterations'
-    # nan and an event: every rollout of the iteration fell or diverged, nothing new to fit
-    events, before, after = ["policy:no_usable_samples"], float("nan"), float("nan")
-    if bool(keep.any()):
-        fit = guided.fit_policy(config.policy, task.observation, params, opt_state, ts.ctrl, X_fit, use_fit, k_fit)
-        (params, opt_state, before, after), events = guided.keep_finite_fit((params, opt_state), fit)
+    (params, opt_state, before, after), events = guided.s_step(config.policy, task.observation, params, opt_state,
+                                                               ts.ctrl, X_fit, use_fit, keep, k_fit)
     t3 = time.perf_counter()
 
     metrics = local_lqr.metrics(task, conds, traj.X, traj.U, ts, info)
