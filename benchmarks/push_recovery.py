@@ -4,10 +4,12 @@ the walker does not fall within 2 s after it. Prints the grid, draws it as a fig
 measures the shipped demonstration's stabilized controller on the same grid for reference
 (the largest push it recovers from).
 
-    python benchmarks/push_recovery.py [--algo gps-known] [--seeds 0 1 2] [--iterations 10]
+    python benchmarks/push_recovery.py [--algo gps] [--seeds 0 1 2] [--iterations 15]
                                        [--write docs/results.md]
 
-Training pushes: +-300 N and +-400 N (forward and backward) at 1.0 s and 2.0 s; test grid:
+Training pushes: +300 N and +400 N (forward) at 2 s, -300 N and -400 N (backward) at 1 s, each
+condition started from its own receding-horizon iLQR recovery plan through the push (task option
+push_init=plan; the planner recovers from these four, docs/design.md); test grid:
 50-500 N (the target's 250, 300, 400, 500 N and smaller ones, to find the largest push the
 planar walker takes), forward and backward, at onsets 1.25, 1.75, 2.25 and 2.75 s (the
 demonstration's gait phases there differ from the training onsets'). The algorithm has the walker's
@@ -35,7 +37,8 @@ from policysearch.run import TrainConfig, _load_run, train
 from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
 
 ROOT = Path(__file__).resolve().parent.parent
-TRAIN = ["train_push_force=300,-300,400,-400", "train_push_onset=1,1,2,2"]
+TRAIN = ["train_push_force=300,400,-300,-400", "train_push_onset=2,2,1,1", "push_init=plan"]
+TRAIN_TEXT = "+300 N and +400 N at 2 s, -300 N and -400 N at 1 s, for 100 ms"
 MAGNITUDES = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 400.0, 500.0)  # the target: 250-500 N
 TARGET_FROM = 250.0
 ONSETS = (1.25, 1.75, 2.25, 2.75)
@@ -134,7 +137,8 @@ def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path
     target = net[np.asarray(MAGNITUDES) >= TARGET_FROM].mean()
     return [HEADING, "",
             f"`python benchmarks/push_recovery.py --algo {algo} --seeds {' '.join(map(str, seeds))} "
-            f"--iterations {iterations}`: trained on four pushes (+-300 N and +-400 N for 100 ms at 1 s and 2 s), "
+            f"--iterations {iterations}`: trained on four pushes ({TRAIN_TEXT}), each from its own recovery plan "
+            "(receding-horizon iLQR through the push, `push_init=plan`), "
             "tested with the mean action on 50-500 N pushes, forward and backward, at onsets 1.25-2.75 s; "
             "recovered: no fall within 2 s of the push.", "",
             f"![push recovery](img/{img.name})", "",
@@ -148,9 +152,9 @@ def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--algo", default="gps-known")
+    p.add_argument("--algo", default="gps")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--iterations", type=int, default=15)
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "push-recovery")
     p.add_argument("--write", metavar="PATH")
     args = p.parse_args(argv)

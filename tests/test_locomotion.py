@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from policysearch import tasks
+from policysearch.config import GAIT_PLANNER, GaitConfig
 from policysearch.diagnostics import check_demo
 from policysearch.render import snapshot
 from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSampler
@@ -327,6 +328,60 @@ def test_the_planner_sees_the_push_as_the_sampler_does():
     new = plant.rollout(U2)
     pred = B[52] @ du
     np.testing.assert_allclose(plant.diff(new.states[53], ref.states[53]), pred, atol=2e-3 * np.abs(pred).max())
+
+
+SMALL_GAIT = GaitConfig(horizon=10, commit=5, iters=1, tail=5, planner=dataclasses.replace(GAIT_PLANNER, threads=1))
+
+
+def test_a_push_plan_is_a_mujoco_rollout_through_the_push_and_is_cached(tmp_path, monkeypatch):
+    """push_init="plan": the condition's initial controller is its own plan through the push;
+    the plan is planned once and read back from the cache."""
+    monkeypatch.setenv("POLICYSEARCH_PLAN_CACHE", str(tmp_path))
+    monkeypatch.setattr(Walker, "push_planner", SMALL_GAIT)
+    w = tasks.make("walker", ["T=30", "train_push_force=300", "train_push_onset=0.1", "push_init=plan"])
+    cond = w.train_conditions[0]
+    ctrl = w.initial_controller(cond)
+    plan = w.push_plan(cond)
+    files = list(tmp_path.iterdir())
+    assert len(files) == 1 and files[0].suffix == ".npz"
+    assert plan.X.shape == (w.T, w.dX) and plan.K.shape == (w.T, w.dU, w.dX) and np.all(np.abs(plan.U) <= 1.0)
+    np.testing.assert_array_equal(plan.X[0], w.initial_state(cond))
+    # the noise-free controller is the plan, and replayed by the sampler (which applies the push
+    # itself) it reproduces the planner's states: the two see the same push
+    np.testing.assert_allclose(np.einsum("tux,tx->tu", ctrl.K, plan.X) + ctrl.k, plan.U, atol=1e-10)
+    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.asarray(a)[None], ctrl))
+    traj = LockstepSampler().sample(w, policy, [cond], 1, None, noise=np.zeros((1, 1, w.T, w.dU)))
+    np.testing.assert_allclose(traj.X[0, 0], plan.X, atol=1e-8)
+    # a push at that time moves the plan away from the unpushed one
+    still = w.push_plan(dataclasses.replace(cond, push=dataclasses.replace(cond.push, force=(0.0, 0.0, 0.0))))
+    assert plan.X[15, w.x_vel] - still.X[15, w.x_vel] > 0.3
+    assert len(list(tmp_path.iterdir())) == 2  # another condition, another plan
+    # read back without planning; a corrupt file is planned again
+    from policysearch import ilqr
+
+    monkeypatch.setattr(ilqr, "plan_gait", lambda *a, **k: (_ for _ in ()).throw(AssertionError("planned again")))
+    np.testing.assert_array_equal(w.push_plan(cond).K, plan.K)
+    files[0].write_bytes(b"not an npz")
+    monkeypatch.undo()
+    monkeypatch.setenv("POLICYSEARCH_PLAN_CACHE", str(tmp_path))
+    np.testing.assert_allclose(w.push_plan(cond, SMALL_GAIT).X, plan.X, atol=1e-12)  # deterministic
+
+
+def test_push_plans_are_not_cached_when_the_cache_is_off_and_unpushed_conditions_keep_the_demo(tmp_path, monkeypatch):
+    monkeypatch.setenv("POLICYSEARCH_PLAN_CACHE", "off")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    w = tasks.make("walker", ["T=20", "train_push_force=100", "train_push_onset=0.05", "push_init=plan"])
+    w.push_plan(w.train_conditions[0], SMALL_GAIT)
+    assert not any(tmp_path.rglob("*.npz"))
+    plain = tasks.make("walker", ["T=20", "push_init=plan"])  # no pushes: the demonstration
+    np.testing.assert_array_equal(plain.initial_controller(plain.train_conditions[0]).k,
+                                  plain.demo_controller().k)
+
+
+def test_an_unknown_push_init_is_refused_in_one_line():
+    with pytest.raises(tasks.TaskOptionError, match="push_init='mpc' is not one of demo, plan") as e:
+        tasks.make("walker", ["push_init=mpc"])
+    assert "\n" not in str(e.value)
 
 
 def test_the_demonstration_as_a_stationary_phase_policy_walks_every_condition(walker):

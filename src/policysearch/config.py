@@ -348,6 +348,27 @@ class ILQRConfig:
         _choice(self.section, self, "regularize", ("control", "state"))
 
 
+# The gait planner's settings. mu_max 1e3: a window's optimization gives up once mu passes 1e3
+# and the gait goes on with its best plan. With the default 1e10 the windows kept regularizing
+# harder instead, and 43 of the walker demonstration check's 100 noisy rollouts fell; with 1e3, 1 did.
+GAIT_PLANNER = ILQRConfig(mu_init=1e-3, mu_max=1e3, fd_eps=1e-6, centred=False, limits="squash", squash_penalty=1e-3)
+
+
+@dataclasses.dataclass(frozen=True)
+class GaitConfig:
+    """Receding-horizon planning of a gait and the tracking gains that stabilize it (the
+    walker's demonstration, scripts/make_walker_demo.py, and its push-recovery plans;
+    `ilqr.plan_gait`)."""
+
+    horizon: int = 100  # planning window in control steps
+    commit: int = 5  # control steps executed per window
+    iters: int = 4  # iLQR iterations per window (the first window gets 3x)
+    tail: int = 100  # steps planned beyond the episode for the gains (they do not fade at its end)
+    planner: ILQRConfig = GAIT_PLANNER  # the iLQR's settings (forward differences, squashed actions)
+    track_state: float = 0.1  # gains: + track_state |x - X_t|^2 (all of x but the untracked coordinates)
+    track_action: float = 5.0  # gains: + track_action |u - U_t|^2 (smaller, smoother gains)
+
+
 @dataclasses.dataclass(frozen=True)
 class ILQGConfig(InitialControllerConfig, ILQRConfig):
     """`ilqg`: iLQG with the known model (MuJoCo's finite-difference derivatives), a planner

@@ -52,6 +52,7 @@ import mujoco
 import numpy as np
 
 from policysearch import costs, lqr
+from policysearch.config import GAIT_PLANNER, GaitConfig
 from policysearch.config import ILQRConfig as Config
 from policysearch.dynamics import LinearDynamics
 from policysearch.tasks.base import Physics
@@ -59,7 +60,8 @@ from policysearch.tasks.base import Physics
 SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 
 __all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
-           "feedback", "controller_gains", "known_dynamics", "mpc", "squash"]
+           "feedback", "controller_gains", "known_dynamics", "mpc", "squash", "GaitConfig", "GAIT_PLANNER",
+           "plan_gait", "tracking_gains"]
 
 
 class Trajectory(NamedTuple):
@@ -577,3 +579,51 @@ def _advance(plant: Plant, s: np.ndarray, u: np.ndarray, t: int) -> np.ndarray:
     mujoco.mj_step(plant.model, d, nstep=plant.task.frame_skip)
     mujoco.mj_forward(plant.model, d)
     return plant.get()
+
+
+def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_action: float,
+                   untracked: tuple[int, ...] = ()) -> np.ndarray:
+    """Time-varying LQR gains K [H, dU, dX] around an executed gait X [H, dX], U [H, dU] (its
+    MuJoCo states saved), for the task's cost plus tracking penalties
+    track_state |x - X_t|^2 (but the `untracked` coordinates of x) + track_action |u - U_t|^2:
+    u_t = U_t + K_t (x_t - X_t). One backward pass on MuJoCo's linearization along the gait, in
+    the motors' commands (not the squashed variable). Needs a task whose state is MuJoCo's
+    (qpos, qvel).
+
+    Raises:
+      ValueError: the task's state is not MuJoCo's (qpos, qvel).
+      RuntimeError: the backward pass met a control Hessian that is not positive definite.
+    """
+    task = plant.task
+    X, U = gait.X, gait.U
+    nominal = Trajectory(X, U, U, gait.states, np.zeros(len(U)), False)
+    A, B, G = plant.linearize(nominal)  # B in u: the gains act on the motors' commands
+    if G.shape[1] != G.shape[2] or not np.allclose(G, np.eye(task.dX)):
+        raise ValueError(f"tracking_gains: task {task.name}'s state is not MuJoCo's (qpos, qvel)")
+    F = np.concatenate([A, B], axis=2)
+    F[-1] = 0.0  # the last step has no successor
+    Z = np.concatenate([X, U], axis=1)
+    f = np.zeros_like(X)
+    f[:-1] = X[1:] - np.einsum("txz,tz->tx", F[:-1], Z[:-1])
+    dX, dU = task.dX, U.shape[1]
+    dyn = LinearDynamics(jnp.asarray(F), jnp.asarray(f), jnp.zeros((len(U), dX, dX)), jnp.zeros(dX), jnp.eye(dX))
+    Q = costs.expand(task.cost, jnp.asarray(X[None]), jnp.asarray(U[None]), plant.goal)
+    W = np.full(dX, 2.0 * track_state)  # Hessians of the tracking terms, in absolute coordinates
+    W[list(untracked)] = 0.0
+    R = 2.0 * track_action
+    C = Q.C.at[:, :dX, :dX].add(jnp.diag(W)).at[:, dX:, dX:].add(R * jnp.eye(dU))
+    c = Q.c.at[:, :dX].add(-W * X).at[:, dX:].add(-R * U)
+    bw = lqr.backward(C, c, dyn)
+    if int(bw.fail_t) >= 0:
+        raise RuntimeError(f"tracking_gains: the LQR backward pass failed at step {int(bw.fail_t)}")
+    return np.asarray(bw.K)
+
+
+def plan_gait(task, condition, steps: int, config: GaitConfig = GaitConfig(), untracked: tuple[int, ...] = (),
+              log=None) -> tuple[MPCResult, np.ndarray]:
+    """Receding-horizon iLQR (`mpc`) of `steps` control steps from the condition's initial
+    state (a push of the condition included), and the tracking gains K [steps, dU, dX] around
+    the executed closed loop (`tracking_gains`). log(w, result) as in `mpc`."""
+    plant = Plant(task, condition, config.planner)
+    gait = mpc(plant, steps, config.horizon, config.commit, config.iters, 3 * config.iters, log=log)
+    return gait, tracking_gains(plant, gait, config.track_state, config.track_action, untracked)

@@ -19,6 +19,7 @@ import csv
 import dataclasses
 import io
 import json
+import logging
 import math
 import signal
 import time
@@ -178,6 +179,30 @@ _ACTIVE: dict = {"out": None, "saved": 0, "deferring": False, "pending": False}
 for `interrupt_message`; whether an interruption must wait (`defer_interrupt`)."""
 
 
+class _ConsoleHandler(logging.Handler):
+    def __init__(self, console: Console):
+        super().__init__(logging.INFO)
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.console.print(record.getMessage(), style="dim", markup=False, highlight=False)
+
+
+@contextlib.contextmanager
+def _progress_logged(console: Console):
+    """The library's progress messages (INFO on the `policysearch` logger) on the console."""
+    logger = logging.getLogger("policysearch")
+    handler, level = _ConsoleHandler(console), logger.level
+    logger.addHandler(handler)
+    if logger.getEffectiveLevel() > logging.INFO:
+        logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 @contextlib.contextmanager
 def _interrupts_deferred():
     """Inside the block an interrupt handler that asks `defer_interrupt` waits; it is re-raised
@@ -253,7 +278,8 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
         columns.append("events")
     columns += [c for c in RUNNER_TIMINGS if c != "time/eval_s" or algo.evaluate is not None]
 
-    state = algo.init(algo_cfg, task, _key(cfg.seed))
+    with _progress_logged(console):  # e.g. the walker's push-recovery plans take minutes
+        state = algo.init(algo_cfg, task, _key(cfg.seed))
     _check_finite(state, "the initial state")
     wall = 0.0
     if cfg.resume and checkpoint.exists(ckpt):

@@ -40,16 +40,22 @@ and `Walker.demo_controller()`.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import logging
 import math
+import os
+import time
 from functools import cached_property
 from importlib import resources
+from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
+from policysearch.config import GaitConfig
 from policysearch.tasks.base import CanFall, Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
 
 if TYPE_CHECKING:
@@ -100,6 +106,9 @@ class HopperConfig:
         check_ranges(self, nonnegative=("w_height", "w_upright", "w_action", "init_noise"))
 
 
+PUSH_INITS = ("demo", "plan")
+
+
 @dataclasses.dataclass(frozen=True)
 class WalkerConfig:
     """Settings of walker-v0, the planar biped (paper 3 sec. 5). Healthy ranges are Gymnasium's Walker2d-v5.
@@ -134,10 +143,16 @@ class WalkerConfig:
     test_push_force: tuple[float, ...] = ()  # N, the test conditions' pushes
     test_push_onset: tuple[float, ...] = ()  # s, one per test_push_force
     push_duration: float = 0.1  # s every push lasts (paper 2: 100 ms); a multiple of the control step
+    # The push conditions' initial controllers: "demo", the demonstration's stabilized gait; or
+    # "plan", per push a receding-horizon iLQR gait through it (the demonstration's planner, with
+    # the push in the model) and the gains that stabilize it, cached on disk (`Walker.push_plan`).
+    push_init: str = "demo"
 
     def __post_init__(self):
         check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "init_noise"),
                      positive=("push_duration",))
+        if self.push_init not in PUSH_INITS:
+            raise TaskOptionError(f"task option push_init={self.push_init!r} is not one of {', '.join(PUSH_INITS)}")
         for split in ("train", "test"):
             force, onset = getattr(self, f"{split}_push_force"), getattr(self, f"{split}_push_onset")
             if len(force) != len(onset):
@@ -331,7 +346,6 @@ DEMO_FILE = "walker_demo.npz"
 
 def model_digest(xml_name: str) -> str:
     """SHA-256 of a shipped model file (the demo records the model it was made for)."""
-    import hashlib  # here: listing the tasks need not load it
 
     return hashlib.sha256((resources.files("policysearch.tasks") / "assets" / xml_name).read_bytes()).hexdigest()
 
@@ -375,9 +389,68 @@ class Walker(LeggedLocomotion):
                              f"the task uses {self.frame_skip}")
         return demo
 
+    push_planner: ClassVar[GaitConfig] = GaitConfig()  # push_init="plan": the demonstration's planner
+
     def initial_controller(self, condition: Condition) -> LinearGaussian:
-        """Paper 3 initializes the walker from a demonstration stabilized by linear feedback."""
+        """Paper 3 initializes the walker from a demonstration stabilized by linear feedback;
+        with push_init="plan" a push condition starts from its own recovery plan instead."""
+        if condition.push is not None and self.config.push_init == "plan":
+            plan = self.push_plan(condition)
+            return tracking_controller(plan.X, plan.U, plan.K, 0.05)
         return self.demo_controller()
+
+    def push_plan(self, condition: Condition, gait: GaitConfig | None = None, log=None) -> Demo:
+        """A push condition's recovery gait: receding-horizon iLQR through the push with the
+        demonstration's planner (`ilqr.plan_gait` with `gait`, default `push_planner`: the
+        demonstration's settings; the push in the model) and the tracking gains around it,
+        X [T, dX], U [T, dU], K [T, dU, dX].
+
+        Planning takes minutes (about 3-6 on 2 cores for T = 500), so a plan is kept in
+        $POLICYSEARCH_PLAN_CACHE (default $XDG_CACHE_HOME/policysearch/plans; "off": not
+        kept) as an .npz named by the SHA-256 of everything it depends on: the model file, the
+        task's settings, the condition, the planner's settings and MuJoCo's version. log(text)
+        reports progress (default: the `policysearch` logger)."""
+        from policysearch import ilqr  # imports JAX and the planner: only when a plan is needed
+
+        gait_cfg = self.push_planner if gait is None else gait
+        settings = {k: v for k, v in dataclasses.asdict(self.config).items()
+                    if not k.startswith(("train", "test")) and k != "push_init"}
+        key = {"plan": 1, "model_sha256": model_digest(self.xml), "task": settings,
+               "condition": dataclasses.asdict(condition) | {"name": None}, "gait": dataclasses.asdict(gait_cfg),
+               "mujoco": mujoco.__version__}
+        blob = json.dumps(key, sort_keys=True, default=str)
+        cache = _plan_cache()
+        path = None if cache is None else cache / f"walker-push-{hashlib.sha256(blob.encode()).hexdigest()[:24]}.npz"
+        if path is not None and path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as f:
+                    plan = Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
+                if plan.X.shape == (self.T, self.dX) and plan.K.shape == (self.T, self.dU, self.dX):
+                    return plan
+            except (OSError, ValueError, KeyError):
+                pass  # unreadable or foreign: plan again and overwrite it
+        say = log or logging.getLogger("policysearch").info
+        push = condition.push
+        say(f"walker: planning the recovery from {push.force[0]:+g} N at step {push.onset} "
+            f"(receding-horizon iLQR over {self.T + gait_cfg.tail} steps; minutes, cached afterwards)")
+        t0 = time.perf_counter()
+
+        def report(w, res):
+            if (w // gait_cfg.commit) % 50 == 0:
+                say(f"  step {w:4d} of {self.T + gait_cfg.tail}, torso z {res.traj.X[0, 1]:.2f}, "
+                    f"{time.perf_counter() - t0:.0f} s")
+
+        gait, K = ilqr.plan_gait(self, condition, self.T + gait_cfg.tail, gait_cfg, untracked=(0,), log=report)
+        plan = Demo(gait.X[: self.T], gait.U[: self.T], K[: self.T],
+                    key | {"fell": bool(self.fell(gait.X[None, : self.T])[0]), "runtime_s": time.perf_counter() - t0})
+        if plan.meta["fell"]:
+            say(f"walker: the recovery plan for {push.force[0]:+g} N at step {push.onset} falls (kept as the start)")
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, X=plan.X, U=plan.U, K=plan.K, meta=np.asarray(json.dumps(plan.meta, default=str)))
+            os.replace(tmp, path)
+        return plan
 
     def demo_controller(self, action_std: float = 0.05) -> LinearGaussian:
         """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian controller.
@@ -433,6 +506,16 @@ class PhasePolicy:
 
     def __call__(self, t, x, noise):
         return self.mean(x) + self.action_std * noise
+
+
+def _plan_cache() -> Path | None:
+    """The directory of cached push-recovery plans (None: $POLICYSEARCH_PLAN_CACHE is "off")."""
+    env = os.environ.get("POLICYSEARCH_PLAN_CACHE")
+    if env is not None and env.strip().lower() == "off":
+        return None
+    if env:
+        return Path(env).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "policysearch" / "plans"
 
 
 def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
