@@ -402,3 +402,20 @@ def test_gps_known_at_the_samples_needs_their_mujoco_states():
                                     jax.random.PRNGKey(1))  # not recorded
     with pytest.raises(gps_known.Error, match="needs the samples' MuJoCo states"):
         gps_known.known_dynamics(cfg, task, state, traj)
+
+
+def test_derivative_outliers_are_replaced_by_the_nearest_other_step():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(8, 3, 3))
+    B = rng.normal(size=(8, 3, 2))
+    A[5] *= 1e4  # a step across a constraint's activation
+    A[6, 0, 0] = np.nan
+    bad = ilqr.derivative_outliers(A, 50.0)
+    np.testing.assert_array_equal(np.flatnonzero(bad), [5, 6])
+    assert not ilqr.derivative_outliers(A[:5], 50.0).any() and not ilqr.derivative_outliers(A, 0.0).any()
+    A2, B2 = ilqr._replace_outliers(A, B, bad)
+    np.testing.assert_array_equal(A2[5], A[4])  # nearest good step, the earlier on a tie
+    np.testing.assert_array_equal(A2[6], A[7])
+    np.testing.assert_array_equal(B2[[5, 6]], B[[4, 7]])
+    np.testing.assert_array_equal(np.delete(A2, [5, 6], 0), np.delete(A, [5, 6], 0))
+    assert np.isnan(A[6, 0, 0])  # the inputs are left alone

@@ -367,6 +367,7 @@ class GaitConfig:
     planner: ILQRConfig = GAIT_PLANNER  # the iLQR's settings (forward differences, squashed actions)
     track_state: float = 0.1  # gains: + track_state |x - X_t|^2 (all of x but the untracked coordinates)
     track_action: float = 5.0  # gains: + track_action |u - U_t|^2 (smaller, smoother gains)
+    outlier_factor: float = 0.0  # gains: a step whose Jacobian's norm passes this x the median takes its neighbour's (0: off)
 
 
 @dataclasses.dataclass(frozen=True)

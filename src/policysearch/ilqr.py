@@ -61,7 +61,7 @@ SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 
 __all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
            "feedback", "controller_gains", "known_dynamics", "mpc", "squash", "GaitConfig", "GAIT_PLANNER",
-           "plan_gait", "tracking_gains"]
+           "plan_gait", "tracking_gains", "derivative_outliers"]
 
 
 class Trajectory(NamedTuple):
@@ -581,14 +581,38 @@ def _advance(plant: Plant, s: np.ndarray, u: np.ndarray, t: int) -> np.ndarray:
     return plant.get()
 
 
+def derivative_outliers(A: np.ndarray, factor: float) -> np.ndarray:
+    """[T] bool: the steps whose one-step Jacobian A [T, n, n] has a Frobenius norm above
+    `factor` times the median over the steps (0: none). Finite differences across a contact's
+    or a joint limit's activation give such steps (norms of 1e5 where the others' are 1e2)."""
+    norms = np.linalg.norm(A.reshape(len(A), -1), axis=1)
+    if factor <= 0:
+        return np.zeros(len(A), bool)
+    return ~(norms <= factor * np.nanmedian(norms))  # a non-finite norm is an outlier too
+
+
+def _replace_outliers(A: np.ndarray, B: np.ndarray, bad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A, B with every `bad` step's pair taken from the nearest good step (the earlier on a tie)."""
+    good = np.flatnonzero(~bad)
+    if not bad.any() or not good.size:
+        return A, B
+    A, B = A.copy(), B.copy()
+    for t in np.flatnonzero(bad):
+        j = good[np.argmin(np.abs(good - t) * 2 + (good > t))]
+        A[t], B[t] = A[j], B[j]
+    return A, B
+
+
 def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_action: float,
-                   untracked: tuple[int, ...] = ()) -> np.ndarray:
+                   untracked: tuple[int, ...] = (), outlier_factor: float = 0.0) -> np.ndarray:
     """Time-varying LQR gains K [H, dU, dX] around an executed gait X [H, dX], U [H, dU] (its
     MuJoCo states saved), for the task's cost plus tracking penalties
     track_state |x - X_t|^2 (but the `untracked` coordinates of x) + track_action |u - U_t|^2:
     u_t = U_t + K_t (x_t - X_t). One backward pass on MuJoCo's linearization along the gait, in
     the motors' commands (not the squashed variable). Needs a task whose state is MuJoCo's
-    (qpos, qvel).
+    (qpos, qvel). outlier_factor > 0: a step whose A is a `derivative_outliers` step gets the
+    nearest other step's (A, B); without that, one such step on a pushed walker's gait gave a
+    gain of 2e4 where the others' are below 50.
 
     Raises:
       ValueError: the task's state is not MuJoCo's (qpos, qvel).
@@ -600,6 +624,7 @@ def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_acti
     A, B, G = plant.linearize(nominal)  # B in u: the gains act on the motors' commands
     if G.shape[1] != G.shape[2] or not np.allclose(G, np.eye(task.dX)):
         raise ValueError(f"tracking_gains: task {task.name}'s state is not MuJoCo's (qpos, qvel)")
+    A, B = _replace_outliers(A, B, derivative_outliers(A, outlier_factor))
     F = np.concatenate([A, B], axis=2)
     F[-1] = 0.0  # the last step has no successor
     Z = np.concatenate([X, U], axis=1)
@@ -626,4 +651,4 @@ def plan_gait(task, condition, steps: int, config: GaitConfig = GaitConfig(), un
     the executed closed loop (`tracking_gains`). log(w, result) as in `mpc`."""
     plant = Plant(task, condition, config.planner)
     gait = mpc(plant, steps, config.horizon, config.commit, config.iters, 3 * config.iters, log=log)
-    return gait, tracking_gains(plant, gait, config.track_state, config.track_action, untracked)
+    return gait, tracking_gains(plant, gait, config.track_state, config.track_action, untracked, config.outlier_factor)

@@ -389,7 +389,9 @@ class Walker(LeggedLocomotion):
                              f"the task uses {self.frame_skip}")
         return demo
 
-    push_planner: ClassVar[GaitConfig] = GaitConfig()  # push_init="plan": the demonstration's planner
+    # push_init="plan": the demonstration's planner, and gains that ignore a step's outlying
+    # derivatives (docs/design.md, "Push recovery on the walker")
+    push_planner: ClassVar[GaitConfig] = GaitConfig(outlier_factor=50.0)
 
     def initial_controller(self, condition: Condition) -> LinearGaussian:
         """Paper 3 initializes the walker from a demonstration stabilized by linear feedback;
@@ -402,7 +404,7 @@ class Walker(LeggedLocomotion):
     def push_plan(self, condition: Condition, gait: GaitConfig | None = None, log=None) -> Demo:
         """A push condition's recovery gait: receding-horizon iLQR through the push with the
         demonstration's planner (`ilqr.plan_gait` with `gait`, default `push_planner`: the
-        demonstration's settings; the push in the model) and the tracking gains around it,
+        demonstration's settings with `outlier_factor` 50; the push in the model) and the tracking gains around it,
         X [T, dX], U [T, dU], K [T, dU, dX].
 
         Planning takes minutes (about 3-6 on 2 cores for T = 500), so a plan is kept in
