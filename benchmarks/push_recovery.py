@@ -33,7 +33,7 @@ import results
 from _page import replace_section
 
 from policysearch import tasks
-from policysearch.run import TrainConfig, _load_run, train
+from policysearch.run import TrainConfig, _load_run, read_metrics, train
 from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,13 +112,26 @@ def figure(grids: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
+def training_rows(run: Path) -> list[str]:
+    """The run's last iteration: the network's falls on the training pushes and on the unpushed
+    test poses, and the controllers' falls (from metrics.csv)."""
+    last = read_metrics(run / "metrics.csv")[-1]
+    cells = [last["iteration"], last["samples"], float(last["policy/train_fell"]), float(last["policy/test_fell"]),
+             float(last["extra/fell"])]
+    return [f"{c:.2f}" if isinstance(c, float) else str(c) for c in cells]
+
+
 def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path, console: Console) -> list[str]:
     """Trains (or reuses) the runs, measures the grids, prints them, draws the figure into
     img_dir and returns the page's section."""
     task = grid_task()
     demo_label, net_label = "demonstration (stabilized, noise-free)", f"{algo} network, mean of seeds {seeds}"
     grids = {demo_label: grid(task, demo_policy(task))}
-    grids[net_label] = np.mean([network_grid(trained(algo, s, iterations, runs, console), task) for s in seeds], 0)
+    done = [trained(algo, s, iterations, runs, console) for s in seeds]
+    grids[net_label] = np.mean([network_grid(run, task) for run in done], 0)
+    training = ["| seed | iteration | samples | network fell: training pushes | network fell: no push | "
+                "controllers fell |", "|---|---|---|---|---|---|"]
+    training += [f"| {s} | " + " | ".join(training_rows(run)) + " |" for s, run in zip(seeds, done)]
     for label, g in grids.items():
         table = Table(title=f"{label}: recovered fraction (forward and backward pushes)")
         table.add_column("push (N)")
@@ -142,6 +155,8 @@ def part(algo: str, seeds: list[int], iterations: int, runs: Path, img_dir: Path
             "tested with the mean action on 50-500 N pushes, forward and backward, at onsets 1.25-2.75 s; "
             "recovered: no fall within 2 s of the push.", "",
             f"![push recovery](img/{img.name})", "",
+            "The runs' last iteration (fractions of rollouts that fell; the network with its mean action, "
+            "the controllers with their noise):", "", *training, "",
             f"- {algo}'s network: {target:.0%} of the 250-500 N pushes recovered (target: at least 80% at 4 unseen "
             f"phases, **{'met' if target >= 0.8 else 'missed'}**); the largest push recovered at every onset and in "
             f"both directions: {largest(net)}.",

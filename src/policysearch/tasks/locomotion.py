@@ -404,10 +404,10 @@ class Walker(LeggedLocomotion):
     def push_plan(self, condition: Condition, gait: GaitConfig | None = None, log=None) -> Demo:
         """A push condition's recovery gait: receding-horizon iLQR through the push with the
         demonstration's planner (`ilqr.plan_gait` with `gait`, default `push_planner`: the
-        demonstration's settings with `outlier_factor` 50; the push in the model) and the tracking gains around it,
-        X [T, dX], U [T, dU], K [T, dU, dX].
+        demonstration's settings with `outlier_factor` 50; the push in the model) and the
+        tracking gains around it, X [T, dX], U [T, dU], K [T, dU, dX].
 
-        Planning takes minutes (about 3-6 on 2 cores for T = 500), so a plan is kept in
+        Planning takes minutes (1.5-2.5 on 2 cores for T = 500), so a plan is kept in
         $POLICYSEARCH_PLAN_CACHE (default $XDG_CACHE_HOME/policysearch/plans; "off": not
         kept) as an .npz named by the SHA-256 of everything it depends on: the model file, the
         task's settings, the condition, the planner's settings and MuJoCo's version. log(text)
@@ -449,7 +449,7 @@ class Walker(LeggedLocomotion):
             say(f"walker: the recovery plan for {push.force[0]:+g} N at step {push.onset} falls (kept as the start)")
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp.npz")
+            tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")  # processes planning alike do not collide
             np.savez(tmp, X=plan.X, U=plan.U, K=plan.K, meta=np.asarray(json.dumps(plan.meta, default=str)))
             os.replace(tmp, path)
         return plan
