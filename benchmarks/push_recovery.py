@@ -4,7 +4,7 @@ the walker does not fall within 2 s after it. Prints the grid, draws it as a fig
 measures the shipped demonstration's stabilized controller on the same grid for reference
 (the largest push it recovers from).
 
-    python benchmarks/push_recovery.py [--algo gps] [--seeds 0 1 2] [--iterations 15]
+    python benchmarks/push_recovery.py [--algo gps] [--seeds 0 1 2] [--iterations 30]
                                        [--write docs/results.md]
 
 Training pushes: +300 N and +400 N (forward) at 2 s, -300 N and -400 N (backward) at 1 s, each
@@ -169,7 +169,7 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--algo", default="gps")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--iterations", type=int, default=15)
+    p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "push-recovery")
     p.add_argument("--write", metavar="PATH")
     args = p.parse_args(argv)

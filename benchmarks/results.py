@@ -524,7 +524,7 @@ def main(argv=None) -> None:
         import push_recovery
 
         lines += gps_known_walker.part(10, args.seeds, ROOT / "runs" / "gps-known-walker", console)
-        lines += push_recovery.part("gps", args.seeds, 15, ROOT / "runs" / "push-recovery",
+        lines += push_recovery.part("gps", args.seeds, 30, ROOT / "runs" / "push-recovery",
                                     Path(args.write).parent / "img" if args.write else ROOT / "runs" / "push-recovery",
                                     console)
     if not args.no_figure2:
