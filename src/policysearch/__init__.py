@@ -47,6 +47,17 @@ CACHE_ENV = "POLICYSEARCH_COMPILATION_CACHE"
 """Directory of the persistent XLA compilation cache, or "off"."""
 
 
+def cache_dir(env: str, name: str) -> Path | None:
+    """A cache directory: $env when set (None when it is "off"), else
+    $XDG_CACHE_HOME/policysearch/name (~/.cache/policysearch/name)."""
+    value = os.environ.get(env)
+    if value is not None and value.strip().lower() == "off":
+        return None
+    if value:
+        return Path(value).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "policysearch" / name
+
+
 def enable_compilation_cache(path: str | os.PathLike | None = None, max_bytes: int = 2**30) -> Path | None:
     """Keeps compiled XLA programs on disk so that later runs skip most compilation.
 
@@ -60,16 +71,11 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, max_bytes: i
     Returns:
       The cache directory, or None when disabled.
     """
+    path = cache_dir(CACHE_ENV, "xla") if path is None else Path(path).expanduser()
     if path is None:
-        path = os.environ.get(CACHE_ENV)
-        if path is not None and path.strip().lower() == "off":
-            return None
-    if path is None:
-        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-        path = Path(base) / "policysearch" / "xla"
+        return None
     import jax
 
-    path = Path(path).expanduser()
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

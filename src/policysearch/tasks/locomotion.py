@@ -48,12 +48,12 @@ import os
 import time
 from functools import cached_property
 from importlib import resources
-from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import mujoco
 import numpy as np
 
+import policysearch
 from policysearch._lazy import lazy
 from policysearch.config import GaitConfig
 from policysearch.tasks.base import CanFall, Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
@@ -344,6 +344,16 @@ class Demo(NamedTuple):
 DEMO_FILE = "walker_demo.npz"
 
 
+def read_demo(path) -> Demo:
+    """A demonstration (or a recovery plan) from its .npz: arrays X, U, K and JSON meta.
+
+    Raises:
+      OSError, ValueError, KeyError: the file is unreadable or lacks one of them.
+    """
+    with np.load(str(path), allow_pickle=False) as f:
+        return Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
+
+
 def model_digest(xml_name: str) -> str:
     """SHA-256 of a shipped model file (the demo records the model it was made for)."""
 
@@ -378,8 +388,7 @@ class Walker(LeggedLocomotion):
         path = resources.files("policysearch.tasks") / "assets" / DEMO_FILE
         if not path.is_file():
             raise ModelError(f"walker demonstration not found: {path}; run scripts/make_walker_demo.py")
-        with np.load(str(path), allow_pickle=False) as f:
-            demo = Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
+        demo = read_demo(path)
         T, dX, dU = demo.U.shape[0], self.dX, self.dU
         if demo.X.shape != (T, dX) or demo.K.shape != (T, dU, dX):
             raise ModelError(f"walker demonstration {path} has shapes X {demo.X.shape}, U {demo.U.shape}, "
@@ -421,12 +430,11 @@ class Walker(LeggedLocomotion):
                "condition": dataclasses.asdict(condition) | {"name": None}, "gait": dataclasses.asdict(gait_cfg),
                "mujoco": mujoco.__version__}
         blob = json.dumps(key, sort_keys=True, default=str)
-        cache = _plan_cache()
+        cache = policysearch.cache_dir("POLICYSEARCH_PLAN_CACHE", "plans")
         path = None if cache is None else cache / f"walker-push-{hashlib.sha256(blob.encode()).hexdigest()[:24]}.npz"
         if path is not None and path.is_file():
             try:
-                with np.load(path, allow_pickle=False) as f:
-                    plan = Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
+                plan = read_demo(path)
                 if plan.X.shape == (self.T, self.dX) and plan.K.shape == (self.T, self.dU, self.dX):
                     return plan
             except (OSError, ValueError, KeyError):
@@ -508,16 +516,6 @@ class PhasePolicy:
 
     def __call__(self, t, x, noise):
         return self.mean(x) + self.action_std * noise
-
-
-def _plan_cache() -> Path | None:
-    """The directory of cached push-recovery plans (None: $POLICYSEARCH_PLAN_CACHE is "off")."""
-    env = os.environ.get("POLICYSEARCH_PLAN_CACHE")
-    if env is not None and env.strip().lower() == "off":
-        return None
-    if env:
-        return Path(env).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "policysearch" / "plans"
 
 
 def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
