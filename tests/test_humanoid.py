@@ -38,7 +38,14 @@ def test_cost_terms_at_the_standing_pose(task):
     terms = {k: float(v) for k, v in task.terms(x, jnp.zeros(task.dU), 0).items()}
     assert terms["upright"] < 5e-3 and terms["action"] == 0.0  # upright (within the initial noise), no command
     vx = float(x[task.x_vel])  # the initial noise only
-    assert terms["speed"] == pytest.approx(task.config.w_speed * (vx - task.config.v_target) ** 2, rel=1e-9)
+    c = task.config
+    assert terms["speed"] == pytest.approx(c.w_speed * vx**2, rel=1e-9)  # the speed target ramps up from 0
+    half = c.ramp_time / 2 / task.dt  # the step halfway up the ramp
+    assert float(task.terms(x, jnp.zeros(task.dU), half)["speed"]) == pytest.approx(
+        c.w_speed * (vx - c.v_target / 2) ** 2, rel=1e-9)
+    for t in (c.ramp_time / task.dt, 300):
+        assert float(task.terms(x, jnp.zeros(task.dU), t)["speed"]) == pytest.approx(
+            c.w_speed * (vx - c.v_target) ** 2, rel=1e-9)
     tilted = x.at[3:7].set(jnp.array([np.cos(0.25), np.sin(0.25), 0.0, 0.0]))  # 0.5 rad about x
     up_z = np.cos(0.5)
     assert float(task.terms(tilted, jnp.zeros(task.dU), 0)["upright"]) == pytest.approx(

@@ -15,7 +15,7 @@ from policysearch.diagnostics import check_demo
 from policysearch.render import snapshot
 from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSampler
 from policysearch.tasks import locomotion
-from policysearch.tasks.base import Physics
+from policysearch.tasks.base import ModelError, Physics
 from policysearch.tasks.locomotion import Hopper, Swimmer, Walker
 
 CLASSES = {"swimmer-v0": "Swimmer", "hopper-v0": "Hopper", "walker-v0": "Walker"}
@@ -247,6 +247,22 @@ def test_stabilized_demo_does_not_fall_early(walker):
     X = traj.X.reshape(-1, short.T, short.dX)
     assert not short.fell(X).any()
     assert np.all(short.distance(X) > 0.8)
+
+
+def test_a_demo_asset_that_does_not_fit_is_one_clear_error(walker, tmp_path, monkeypatch):
+    demo = walker.demo()
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, X=demo.X, U=demo.U, K=demo.K[:, :, :-1], meta=np.asarray(json.dumps(demo.meta)))
+    monkeypatch.setattr(Walker, "demo_path", lambda self: bad)
+    with pytest.raises(ModelError, match=r"has shapes X \(500, 18\), U \(500, 6\), K \(500, 6, 17\); "
+                                         r"expected \[T, 18\], \[T, 6\], \[T, 6, 18\]"):
+        walker.demo()
+    bad.write_bytes(b"not an npz")
+    with pytest.raises(ModelError, match="walker demonstration .* is unreadable"):
+        walker.demo()
+    monkeypatch.setattr(Walker, "demo_path", lambda self: tmp_path / "missing.npz")
+    with pytest.raises(ModelError, match="run scripts/make_demo.py --task walker"):
+        walker.demo()
 
 
 @pytest.mark.slow

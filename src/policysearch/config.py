@@ -357,7 +357,7 @@ GAIT_PLANNER = ILQRConfig(mu_init=1e-3, mu_max=1e3, fd_eps=1e-6, centred=False, 
 @dataclasses.dataclass(frozen=True)
 class GaitConfig:
     """Receding-horizon planning of a gait and the tracking gains that stabilize it (the
-    walker's demonstration, scripts/make_walker_demo.py, and its push-recovery plans;
+    walker's demonstration, scripts/make_demo.py, and its push-recovery plans;
     `ilqr.plan_gait`)."""
 
     horizon: int = 100  # planning window in control steps

@@ -609,22 +609,25 @@ def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_acti
     MuJoCo states saved), for the task's cost plus tracking penalties
     track_state |x - X_t|^2 (but the `untracked` coordinates of x) + track_action |u - U_t|^2:
     u_t = U_t + K_t (x_t - X_t). One backward pass on MuJoCo's linearization along the gait, in
-    the motors' commands (not the squashed variable). Needs a task whose state is MuJoCo's
-    (qpos, qvel). outlier_factor > 0: a step whose A is a `derivative_outliers` step gets the
+    the motors' commands (not the squashed variable). The linearization is MuJoCo's in its
+    tangent space, mapped to the task's state x by G = dx/ds (`known_dynamics`; the identity
+    where x is MuJoCo's (qpos, qvel) without a free joint). outlier_factor > 0: a step whose A is a `derivative_outliers` step gets the
     nearest other step's (A, B); without that, one such step on a pushed walker's gait gave a
     gain of 2e4 where the others' are below 50.
 
     Raises:
-      ValueError: the task's state is not MuJoCo's (qpos, qvel).
       RuntimeError: the backward pass met a control Hessian that is not positive definite.
     """
     task = plant.task
     X, U = gait.X, gait.U
     nominal = Trajectory(X, U, U, gait.states, np.zeros(len(U)), False)
     A, B, G = plant.linearize(nominal)  # B in u: the gains act on the motors' commands
-    if G.shape[1] != G.shape[2] or not np.allclose(G, np.eye(task.dX)):
-        raise ValueError(f"tracking_gains: task {task.name}'s state is not MuJoCo's (qpos, qvel)")
     A, B = _replace_outliers(A, B, derivative_outliers(A, outlier_factor))
+    if G.shape[1] != G.shape[2] or not np.allclose(G, np.eye(task.dX)):  # e.g. a free joint's quaternion
+        Gp = np.linalg.pinv(G)
+        A = np.einsum("txs,tsr,try->txy", G[1:], A[:-1], Gp[:-1])  # in x: G_{t+1} A_t G_t^+
+        B = np.einsum("txs,tsu->txu", G[1:], B[:-1])
+        A, B = np.concatenate([A, np.zeros_like(A[:1])]), np.concatenate([B, np.zeros_like(B[:1])])
     F = np.concatenate([A, B], axis=2)
     F[-1] = 0.0  # the last step has no successor
     Z = np.concatenate([X, U], axis=1)

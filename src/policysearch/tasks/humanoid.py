@@ -14,8 +14,11 @@ State x = [qpos; qvel] (dX = 24 + 23 = 47): the free root's position and unit qu
 the hinge velocities. The policy observes x without the root's horizontal position (x, y).
 Actions u [dU = 17]: motor commands within [-0.4, 0.4] (Gymnasium's range).
 
-Cost: w_speed (vx - v_target)^2 + w_lateral vy^2 + w_height (z - z_target)^2 +
-w_upright (1 - up_z) + w_action |u|^2, with up_z the torso's z axis' vertical component, 1 - 2 (q_x^2 + q_y^2).
+Cost: w_speed (vx - v(t))^2 + w_lateral vy^2 + w_height (z - z_target)^2 +
+w_upright (1 - up_z) + w_action |u|^2, with up_z the torso's z axis' vertical component, 1 - 2 (q_x^2 + q_y^2),
+and v(t) = v_target min(1, t dt / ramp_time). Planned from standing with the full target at
+once, the receding-horizon iLQR leans forward and falls within 1.5 s; with the 1 s ramp and
+heavier height and upright weights (100 and 20, were 10 and 5) it runs (docs/design.md).
 Metric: the distance run forward before falling (torso below healthy_z[0], Gymnasium's
 Humanoid-v5 range); `fell` as an extra.
 
@@ -32,7 +35,9 @@ import mujoco
 import numpy as np
 
 from policysearch._lazy import lazy
+from policysearch.config import GaitConfig
 from policysearch.tasks.base import CanFall, Condition, Task, check_ranges, load_model
+from policysearch.tasks.demo import Demonstrated
 from policysearch.tasks.locomotion import push_conditions
 
 jnp = lazy("jax.numpy")
@@ -48,11 +53,12 @@ class HumanoidRunConfig:
     T: int = 400  # control steps per episode (6 s)
     frame_skip: int = 5  # physics steps (3 ms) per control step, Gymnasium's
     v_target: float = 2.0  # forward speed to track (m/s): 10 m in 5 s
+    ramp_time: float = 1.0  # s: the speed target rises linearly from 0 to v_target over this time
     w_speed: float = 1.0  # penalty per (m/s)^2 of speed error
     w_lateral: float = 1.0  # penalty per (m/s)^2 of sideways speed (the field is 20 m wide)
     z_target: float = 1.3  # torso height to hold (m; standing: 1.4)
-    w_height: float = 10.0  # penalty per m^2 of torso height error
-    w_upright: float = 5.0  # penalty per unit of 1 - up_z (about tilt^2 / 2)
+    w_height: float = 100.0  # penalty per m^2 of torso height error
+    w_upright: float = 20.0  # penalty per unit of 1 - up_z (about tilt^2 / 2)
     w_action: float = 0.1  # action penalty per unit command squared (Gymnasium's ctrl_cost_weight)
     healthy_z: tuple[float, float] = (1.0, 2.0)  # torso height range (m), Gymnasium's Humanoid-v5
     terrain_height: float = 0.05  # largest bump (m); 0: flat ground
@@ -70,7 +76,7 @@ class HumanoidRunConfig:
     push_duration: float = 0.105  # s every push lasts: 7 control steps (paper 2: 100 ms)
 
     def __post_init__(self):
-        check_ranges(self, nonnegative=("w_speed", "w_lateral", "w_height", "w_upright", "w_action", "terrain_height",
+        check_ranges(self, nonnegative=("ramp_time", "w_speed", "w_lateral", "w_height", "w_upright", "w_action", "terrain_height",
                                         "flat_start", "init_noise"),
                      positive=("terrain_scale", "push_duration"))
 
@@ -93,7 +99,7 @@ def terrain(config: HumanoidRunConfig, seed: int, nrow: int, ncol: int) -> np.nd
     return config.terrain_height * z * ramp[None, :]
 
 
-class HumanoidRun(CanFall, Task):
+class HumanoidRun(Demonstrated, CanFall, Task):
     name = "humanoid-run"
     version = 0
     metric_name = "distance run before falling (m)"
@@ -101,6 +107,12 @@ class HumanoidRun(CanFall, Task):
     camera = "track"
     state_is_qpos_qvel = True
     xml = "humanoid.xml"
+    # the demonstration (scripts/make_demo.py --task humanoid-run): planned on flat ground with
+    # 0.9 s windows, 3 steps committed, 2 iterations each; the gains leave x and y untracked
+    demo_file = "humanoid_demo.npz"
+    demo_planner = GaitConfig(horizon=60, commit=3, iters=2)
+    demo_untracked = (0, 1)
+    demo_task_options = ("terrain_height=0",)
 
     def __init__(self, config: HumanoidRunConfig = HumanoidRunConfig()):
         self.config = config
@@ -167,8 +179,9 @@ class HumanoidRun(CanFall, Task):
         c = self.config
         q = x[3:7]
         up_z = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)
+        v = c.v_target if c.ramp_time == 0 else c.v_target * jnp.minimum(1.0, t * self.dt / c.ramp_time)
         return {
-            "speed": c.w_speed * (x[self.x_vel] - c.v_target) ** 2,
+            "speed": c.w_speed * (x[self.x_vel] - v) ** 2,
             "lateral": c.w_lateral * x[self.x_vel + 1] ** 2,
             "height": c.w_height * (x[2] - c.z_target) ** 2,
             "upright": c.w_upright * (1.0 - up_z),

@@ -31,10 +31,10 @@ and hopper; the walker's bends the knees off their joint limits), and poses
 whose qpos and qvel are perturbed uniformly by +-init_noise (Gymnasium's reset
 noise); train and test perturbations come from different seeds.
 
-The walker ships a demonstration gait made by scripts/make_walker_demo.py
+The walker ships a demonstration gait made by scripts/make_demo.py
 (iterative LQR with MuJoCo's finite-difference derivatives from the standing
 pose) and the time-varying feedback gains that stabilize it: `Walker.demo()`
-and `Walker.demo_controller()`.
+and `Walker.demo_controller()` (`policysearch.tasks.demo`).
 """
 
 from __future__ import annotations
@@ -47,8 +47,7 @@ import math
 import os
 import time
 from functools import cached_property
-from importlib import resources
-from typing import TYPE_CHECKING, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, ClassVar
 
 import mujoco
 import numpy as np
@@ -56,7 +55,8 @@ import numpy as np
 import policysearch
 from policysearch._lazy import lazy
 from policysearch.config import GaitConfig
-from policysearch.tasks.base import CanFall, Condition, ModelError, Push, Task, TaskOptionError, check_ranges, load_model
+from policysearch.tasks.base import CanFall, Condition, Push, Task, TaskOptionError, check_ranges, load_model
+from policysearch.tasks.demo import Demo, Demonstrated, model_digest, read_demo, tracking_controller  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
@@ -114,7 +114,7 @@ class WalkerConfig:
     """Settings of walker-v0, the planar biped (paper 3 sec. 5). Healthy ranges are Gymnasium's Walker2d-v5.
 
     The shipped demonstration (assets/walker_demo.npz) was optimized by
-    scripts/make_walker_demo.py for these settings: changing the cost, frame_skip
+    scripts/make_demo.py for these settings: changing the cost, frame_skip
     or the standing pose calls for a new one; a shorter T uses its first T steps.
     """
 
@@ -332,39 +332,15 @@ class Hopper(LeggedLocomotion):
         return self.distance(X, until=first_bad)
 
 
-class Demo(NamedTuple):
-    """The walker's demonstration: a nominal gait and the feedback gains that stabilize it."""
-
-    X: np.ndarray  # [T, dX] nominal states
-    U: np.ndarray  # [T, dU] nominal actions
-    K: np.ndarray  # [T, dU, dX] feedback gains: u = U_t + K_t (x - X_t)
-    meta: dict  # T, dt, frame_skip, the model's SHA-256, the task's and the script's settings, the check's results
-
-
 DEMO_FILE = "walker_demo.npz"
 
 
-def read_demo(path) -> Demo:
-    """A demonstration (or a recovery plan) from its .npz: arrays X, U, K and JSON meta.
-
-    Raises:
-      OSError, ValueError, KeyError: the file is unreadable or lacks one of them.
-    """
-    with np.load(str(path), allow_pickle=False) as f:
-        return Demo(f["X"], f["U"], f["K"], json.loads(str(f["meta"])))
-
-
-def model_digest(xml_name: str) -> str:
-    """SHA-256 of a shipped model file (the demo records the model it was made for)."""
-
-    return hashlib.sha256((resources.files("policysearch.tasks") / "assets" / xml_name).read_bytes()).hexdigest()
-
-
-class Walker(LeggedLocomotion):
+class Walker(Demonstrated, LeggedLocomotion):
     name = "walker"
     version = 0
     metric_name = "distance travelled by rollouts that did not fall (m)"
     xml = "walker.xml"
+    demo_file = DEMO_FILE
 
     def __init__(self, config: WalkerConfig = WalkerConfig()):
         super().__init__(config)
@@ -382,22 +358,7 @@ class Walker(LeggedLocomotion):
     def metric(self, X, U, condition):
         return np.where(self.fell(X), np.nan, self.distance(X))
 
-    # ----- demonstration -----
-    def demo(self) -> Demo:
-        """The shipped demonstration (assets/walker_demo.npz), checked against this task."""
-        path = resources.files("policysearch.tasks") / "assets" / DEMO_FILE
-        if not path.is_file():
-            raise ModelError(f"walker demonstration not found: {path}; run scripts/make_walker_demo.py")
-        demo = read_demo(path)
-        T, dX, dU = demo.U.shape[0], self.dX, self.dU
-        if demo.X.shape != (T, dX) or demo.K.shape != (T, dU, dX):
-            raise ModelError(f"walker demonstration {path} has shapes X {demo.X.shape}, U {demo.U.shape}, "
-                             f"K {demo.K.shape}; expected [T, {dX}], [T, {dU}], [T, {dU}, {dX}]")
-        if demo.meta.get("frame_skip") != self.frame_skip:
-            raise ModelError(f"walker demonstration was made with frame_skip {demo.meta.get('frame_skip')}, "
-                             f"the task uses {self.frame_skip}")
-        return demo
-
+    # ----- demonstration (Demonstrated: demo(), demo_controller()) -----
     # push_init="plan": the demonstration's planner, and gains that ignore a step's outlying
     # derivatives (docs/design.md, "Push recovery on the walker")
     push_planner: ClassVar[GaitConfig] = GaitConfig(outlier_factor=50.0)
@@ -462,16 +423,6 @@ class Walker(LeggedLocomotion):
             os.replace(tmp, path)
         return plan
 
-    def demo_controller(self, action_std: float = 0.05) -> LinearGaussian:
-        """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian controller.
-
-        The task's T may be shorter than the demonstration's (its first T steps are used).
-        """
-        demo = self.demo()
-        if demo.U.shape[0] < self.T:
-            raise ValueError(f"the walker demonstration has {demo.U.shape[0]} steps, fewer than T={self.T}")
-        return tracking_controller(demo.X[: self.T], demo.U[: self.T], demo.K[: self.T], action_std)
-
     def phase_policy(self, velocity_weight: float = 0.05, action_std: float = 0.0) -> "PhasePolicy":
         """The demonstration as a stationary policy of the observation (`PhasePolicy`)."""
         demo = self.demo()
@@ -516,14 +467,3 @@ class PhasePolicy:
 
     def __call__(self, t, x, noise):
         return self.mean(x) + self.action_std * noise
-
-
-def tracking_controller(X: np.ndarray, U: np.ndarray, K: np.ndarray, action_std: float) -> LinearGaussian:
-    """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I): X [T, dX], U [T, dU], K [T, dU, dX]."""
-    from policysearch.lingauss import from_covariance  # imports JAX: only when a controller is built
-
-    T, dU = U.shape
-    assert X.shape[0] == T and K.shape == (T, dU, X.shape[1]), f"shapes X {X.shape}, U {U.shape}, K {K.shape}"
-    k = U - np.einsum("tux,tx->tu", K, X)
-    S = np.broadcast_to(action_std**2 * np.eye(dU), (T, dU, dU))
-    return from_covariance(jnp.asarray(K), jnp.asarray(k), jnp.asarray(S))
