@@ -57,6 +57,8 @@ class DemoConfig:
     track_state: float | None = None  # gains: + track_state |x - X_t|^2
     track_action: float | None = None  # gains: + track_action |u - U_t|^2
     outlier_factor: float | None = None  # gains: a step whose Jacobian's norm passes this x the median takes its neighbour's
+    retries: int | None = None  # a window that falls is replanned from `backtrack` steps earlier, this many times
+    backtrack: int | None = None  # control steps a retry goes back
     eval_conditions: int = 50  # check: initial states drawn around the first training pose
     eval_samples: int = 2  # check: rollouts per initial state (different action noise)
     state_noise: float = 0.01  # check: std of the Gaussian qpos/qvel noise
@@ -88,6 +90,8 @@ def main(cfg: DemoConfig) -> None:
 
     gait, K = ilqr.plan_gait(task, task.train_conditions[0], steps, gait_cfg, untracked=task.demo_untracked,
                              log=report)
+    for flagged, back in gait.backtracks:
+        print(f"  backtracked: a fall at step {flagged}, replanned from step {back}")
     X, U, K = gait.X[: task.T], gait.U[: task.T], K[: task.T]
     print(f"planned in {time.perf_counter() - t0:.0f} s; nominal {X[-1, 0] - X[0, 0]:.2f} m, "
           f"fell {bool(task.fell(X[None])[0])}; checking")
@@ -105,6 +109,7 @@ def main(cfg: DemoConfig) -> None:
         "task_config": dataclasses.asdict(task.config),
         "script_config": json.loads(json.dumps(dataclasses.asdict(cfg), default=str)),
         "gait_config": json.loads(json.dumps(dataclasses.asdict(gait_cfg), default=str)),
+        "backtracks": [list(b) for b in gait.backtracks],
         "check": result,
         "runtime_s": runtime,
         "mujoco": mujoco.__version__,

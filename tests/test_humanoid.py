@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from policysearch import tasks
-from policysearch.sampler import LockstepSampler
+from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
+from policysearch.tasks import demo as demo_module
 
 
 @pytest.fixture(scope="module")
@@ -71,3 +72,40 @@ def test_pushes_take_a_direction_in_the_horizontal_plane():
     assert t.train_conditions[0].push.steps == 7  # 105 ms at 15 ms per control step
     with pytest.raises(tasks.TaskOptionError, match="push_angle needs one value per push"):
         tasks.make("humanoid-run", ["train_push_force=300", "train_push_onset=0.3", "train_push_angle=0,90"])
+
+
+# ----------------------------------------------------------------------------- the demonstration
+
+
+@pytest.fixture(scope="module")
+def runner():
+    return tasks.make("humanoid-run")
+
+
+def test_demo_loads_and_is_a_flat_ground_run_from_the_first_pose(runner):
+    demo = runner.demo()
+    T, dX, dU = runner.T, runner.dX, runner.dU
+    assert demo.X.shape == (T, dX) and demo.U.shape == (T, dU) and demo.K.shape == (T, dU, dX)
+    assert np.all(np.isfinite(demo.K)) and np.all(np.abs(demo.U) <= 0.4)  # inside the motors' range
+    meta = demo.meta
+    assert meta["frame_skip"] == runner.frame_skip and meta["task_options"] == ["terrain_height=0"]
+    assert meta["model_sha256"] == demo_module.model_digest("humanoid.xml")
+    np.testing.assert_array_equal(demo.X[0], runner.initial_state(runner.train_conditions[0]))
+    assert not runner.fell(demo.X[None])[0] and demo.X[-1, 0] - demo.X[0, 0] > 10.0  # 10 m without falling
+    # an open-loop MuJoCo rollout on flat ground (the terrain starts flat: the first 0.5 s agree on it too)
+    flat = tasks.make("humanoid-run", ["terrain_height=0"])
+    open_loop = lambda t, x, noise: np.broadcast_to(demo.U[t], x.shape[:2] + (dU,))  # noqa: E731
+    traj = LockstepSampler().sample(flat, open_loop, flat.train_conditions[:1], 1, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(traj.X[0, 0, :60], demo.X[:60], atol=1e-6)  # the open loop is unstable later
+
+
+def test_demo_controller_runs_on_the_training_terrain_early_on(runner):
+    import dataclasses
+
+    short = type(runner)(dataclasses.replace(runner.config, T=100))  # the first 1.5 s
+    ctrl = short.demo_controller(action_std=0.02)
+    conds = short.train_conditions
+    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conds)), ctrl))
+    X = LockstepSampler().sample(short, policy, conds, 2, jax.random.PRNGKey(0)).X.reshape(-1, short.T, short.dX)
+    assert not short.fell(X).any()
+    assert np.all(X[:, -1, 0] - X[:, 0, 0] > 1.0)

@@ -267,6 +267,32 @@ def test_mpc_replays_exactly_and_regulates_the_linear_system():
         ilqr.mpc(plant, steps=10, horizon=5, commit=6, iterations=1)
 
 
+def test_mpc_backtracks_past_a_flagged_window_and_stays_one_simulation():
+    task = SpringMass(SmallConfig(T=30))
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    calls = []
+
+    def once(X):  # flags the executed steps of the 5th window it sees, once
+        calls.append(len(X))
+        return np.full(len(X), len(calls) == 5)
+
+    out = ilqr.mpc(plant, steps=30, horizon=15, commit=3, iterations=2, guard=once, backtrack=6, retries=2)
+    assert out.backtracks == ((12, 6),)  # window 5 starts at step 12; back 6 steps
+    assert len(calls) == 10 + 1 + 2  # 10 windows, the flagged one, windows 6 and 9 again
+    assert len(out.reasons) == len(out.window_costs) == 10  # one per executed window
+    np.testing.assert_array_equal(plant.rollout(out.U).X, out.X)  # still one continuing simulation
+    plain = ilqr.mpc(plant, steps=30, horizon=15, commit=3, iterations=2)
+    # the world, warm start and regularization were restored: on a linear system, where one
+    # iteration converges, the replanned windows are the plain run's
+    np.testing.assert_array_equal(out.X[:6], plain.X[:6])
+    np.testing.assert_allclose(out.X, plain.X, atol=1e-9)
+    # a guard that flags everything: each restart point is retried `retries` times, then kept
+    always = ilqr.mpc(plant, steps=12, horizon=6, commit=3, iterations=1, guard=lambda X: np.ones(len(X), bool),
+                      backtrack=3, retries=2)
+    assert [b for _, b in always.backtracks] == [0, 0, 3, 3, 6, 6]  # step 3 goes back to 0: exhausted
+    np.testing.assert_array_equal(plant.rollout(always.U[:12]).X[:12], always.X)
+
+
 def test_squash_needs_limits_on_every_actuator():
     task = SpringMass()
     with pytest.raises(ValueError, match="ctrlrange on every actuator"):

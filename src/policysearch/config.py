@@ -368,6 +368,18 @@ class GaitConfig:
     track_state: float = 0.1  # gains: + track_state |x - X_t|^2 (all of x but the untracked coordinates)
     track_action: float = 5.0  # gains: + track_action |u - U_t|^2 (smaller, smoother gains)
     outlier_factor: float = 0.0  # gains: a step whose Jacobian's norm passes this x the median takes its neighbour's (0: off)
+    retries: int = 0  # a window that falls (the task's `unhealthy`) is replanned from `backtrack` steps earlier, this many times
+    backtrack: int = 45  # control steps a retry goes back
+
+    def __post_init__(self):
+        _check("gait.", self, [
+            ("horizon", self.horizon >= 1, ">= 1"),
+            ("commit", 1 <= self.commit <= self.horizon, "in [1, horizon]"),
+            ("iters", self.iters >= 1, ">= 1"),
+            ("tail", self.tail >= 0, ">= 0"),
+            ("retries", self.retries >= 0, ">= 0"),
+            ("backtrack", self.backtrack >= 0, ">= 0"),
+        ])
 
 
 @dataclasses.dataclass(frozen=True)

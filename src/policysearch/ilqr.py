@@ -534,17 +534,25 @@ class MPCResult(NamedTuple):
     states: np.ndarray  # [steps, nstate] MuJoCo states
     window_costs: np.ndarray  # [windows] the planned window's cost at each replanning
     reasons: list[str]  # why each window's optimization stopped
+    backtracks: tuple[tuple[int, int], ...] = ()  # (step the guard flagged, step replanned from), in order
 
 
 def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, first_iterations: int | None = None,
-        V: np.ndarray | None = None, log=None) -> MPCResult:
+        V: np.ndarray | None = None, log=None, guard=None, backtrack: int = 0, retries: int = 0) -> MPCResult:
     """Receding-horizon iLQR (model-predictive control) on one continuing simulation (the
     "world") from the condition's initial state: a window of `horizon` control steps is
     optimized from the world's state (warm-started from the last plan, shifted), its first
     `commit` actions are executed, and so on until `steps` are executed. The cost's time
     index is the world's step. The regularization carries from window to window (reset to
     mu_init after a window that ended without descent). first_iterations: the first
-    window's iterations (default 3x). log(w, result) is called after each window."""
+    window's iterations (default 3x). log(w, result) is called after each window.
+
+    guard(X [n, dX]) -> [n] bool flags executed states that must not happen (e.g. a fall,
+    `task.unhealthy`). With retries > 0, a window whose executed steps the guard flags is
+    undone: the world returns to its state `backtrack` steps earlier (at a window's start) and
+    the windows from there are replanned with one more iteration each per retry, until the
+    flagged step is passed; at most `retries` times per restart point, after which the
+    flagged window is kept. The world stays one continuing simulation (an exact replay)."""
     if not (1 <= commit <= horizon):
         raise ValueError(f"mpc: commit={commit} must be in [1, horizon={horizon}]")
     dU = plant.model.nu
@@ -552,23 +560,39 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
     world = plant.start.copy()
     X, U, S = np.zeros((steps, plant.task.dX)), np.zeros((steps, dU)), np.zeros((steps, plant.start.size))
     schedule = Schedule(plant.config.mu_init)
-    window_costs, reasons = [], []
-    for w in range(0, steps, commit):
+    window_costs, reasons = {}, {}
+    saved, tries, backtracks = {}, {}, []
+    boost, boost_until = 0, -1  # extra iterations per window while replanning after a backtrack
+    w = 0
+    while w < steps:
+        saved[w] = (world.copy(), V.copy(), schedule)
         its = (first_iterations or 3 * iterations) if w == 0 else iterations
+        its += boost if w <= boost_until else 0
         res = optimize(plant, V, its, schedule, start=world, t0=w)
         if res.reason == "diverged":  # the warm start blew up: start the window from rest
             res = optimize(plant, np.zeros_like(V), its, schedule, start=world, t0=w)
+        n = min(commit, steps - w)
+        if guard is not None and retries > 0 and np.any(guard(res.traj.X[:n])):
+            back = max(0, (w - backtrack) // commit * commit)
+            if tries.get(back, 0) < retries:
+                tries[back] = tries.get(back, 0) + 1
+                backtracks.append((w, back))
+                boost, boost_until = tries[back], w
+                world, V, schedule = saved[back]
+                w = back
+                continue
         # the regularization carries over, unless this window ended beyond mu_max
         schedule = res.schedule if res.reason not in ("no_descent", "diverged") else Schedule(plant.config.mu_init)
-        n = min(commit, steps - w)
         X[w:w + n], U[w:w + n], S[w:w + n] = res.traj.X[:n], res.traj.U[:n], res.traj.states[:n]
         world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1], w + n - 1)
-        window_costs.append(float(np.sum(res.traj.cost)))
-        reasons.append(res.reason)
+        window_costs[w], reasons[w] = float(np.sum(res.traj.cost)), res.reason
         V = np.concatenate([res.traj.V[n:], np.repeat(res.traj.V[-1:], n, axis=0)])
         if log is not None:
             log(w, res)
-    return MPCResult(X, U, S, np.asarray(window_costs), reasons)
+        w += n
+    order = sorted(window_costs)
+    return MPCResult(X, U, S, np.asarray([window_costs[k] for k in order]), [reasons[k] for k in order],
+                     tuple(backtracks))
 
 
 def _advance(plant: Plant, s: np.ndarray, u: np.ndarray, t: int) -> np.ndarray:
@@ -650,8 +674,12 @@ def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_acti
 def plan_gait(task, condition, steps: int, config: GaitConfig = GaitConfig(), untracked: tuple[int, ...] = (),
               log=None) -> tuple[MPCResult, np.ndarray]:
     """Receding-horizon iLQR (`mpc`) of `steps` control steps from the condition's initial
-    state (a push of the condition included), and the tracking gains K [steps, dU, dX] around
+    state (a push of the condition included; a task's `unhealthy` steps, a fall, as the
+    guard of config.retries backtracks), and the tracking gains K [steps, dU, dX] around
     the executed closed loop (`tracking_gains`). log(w, result) as in `mpc`."""
     plant = Plant(task, condition, config.planner)
-    gait = mpc(plant, steps, config.horizon, config.commit, config.iters, 3 * config.iters, log=log)
+    guard = getattr(task, "unhealthy", None)
+    gait = mpc(plant, steps, config.horizon, config.commit, config.iters, 3 * config.iters, log=log,
+               guard=None if guard is None else (lambda X: guard(X[None])[0]), backtrack=config.backtrack,
+               retries=config.retries)
     return gait, tracking_gains(plant, gait, config.track_state, config.track_action, untracked, config.outlier_factor)
