@@ -62,8 +62,8 @@ class DemoConfig:
     eval_conditions: int = 50  # check: initial states drawn around the first training pose
     eval_samples: int = 2  # check: rollouts per initial state (different action noise)
     state_noise: float = 0.01  # check: std of the Gaussian qpos/qvel noise
-    action_std: float = 0.05  # check: std of the controller's action noise
-    far: float = 3.0  # check: the distance (m) a rollout must go without falling to count as walked
+    action_std: float | None = None  # check: std of the controller's action noise (None: the task's demo_action_std)
+    far: float | None = None  # check: the distance (m) a rollout must go without falling to count (None: the task's)
     seed: int = 0
     out: Path | None = None  # default: src/policysearch/tasks/assets/<the task's demo_file>
 
@@ -95,8 +95,9 @@ def main(cfg: DemoConfig) -> None:
     X, U, K = gait.X[: task.T], gait.U[: task.T], K[: task.T]
     print(f"planned in {time.perf_counter() - t0:.0f} s; nominal {X[-1, 0] - X[0, 0]:.2f} m, "
           f"fell {bool(task.fell(X[None])[0])}; checking")
-    result = check_demo(task, X, U, K, cfg.eval_conditions, cfg.eval_samples, cfg.state_noise, cfg.action_std,
-                        cfg.seed, cfg.far)
+    action_std = task.demo_action_std if cfg.action_std is None else cfg.action_std
+    result = check_demo(task, X, U, K, cfg.eval_conditions, cfg.eval_samples, cfg.state_noise, action_std,
+                        cfg.seed, task.demo_check_distance if cfg.far is None else cfg.far)
     runtime = time.perf_counter() - t_start
     print(json.dumps(result, indent=1), f"\nruntime {runtime:.0f} s")
     meta = {

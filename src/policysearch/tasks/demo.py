@@ -76,6 +76,8 @@ class Demonstrated:
     demo_planner: ClassVar[GaitConfig] = GaitConfig()
     demo_untracked: ClassVar[tuple[int, ...]] = (0,)
     demo_task_options: ClassVar[tuple[str, ...]] = ()
+    demo_check_distance: ClassVar[float] = 3.0  # m: scripts/make_demo.py's check counts rollouts that go this far
+    demo_action_std: ClassVar[float] = 0.05  # the initial controller's action noise (the walker's: 5% of its motors' range)
 
     def demo_path(self):
         """Where the shipped demonstration is: assets/`demo_file` in the package."""
@@ -103,11 +105,13 @@ class Demonstrated:
                              f"the task uses {self.frame_skip}")
         return demo
 
-    def demo_controller(self, action_std: float = 0.05) -> LinearGaussian:
-        """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian controller.
+    def demo_controller(self, action_std: float | None = None) -> LinearGaussian:
+        """u_t = U_t + K_t (x_t - X_t) + N(0, action_std^2 I) for t < T, the demo as a linear-Gaussian
+        controller (action_std None: `demo_action_std`).
 
         The task's T may be shorter than the demonstration's (its first T steps are used).
         """
+        action_std = self.demo_action_std if action_std is None else action_std
         demo = self.demo()
         if demo.U.shape[0] < self.T:
             raise ValueError(f"the {self.name} demonstration has {demo.U.shape[0]} steps, fewer than T={self.T}")

@@ -108,11 +108,14 @@ class HumanoidRun(Demonstrated, CanFall, Task):
     state_is_qpos_qvel = True
     xml = "humanoid.xml"
     # the demonstration (scripts/make_demo.py --task humanoid-run): planned on flat ground with
-    # 0.9 s windows, 3 steps committed, 2 iterations each; the gains leave x and y untracked
+    # 0.9 s windows, 3 steps committed, 2 iterations each, a window that falls replanned from
+    # 45 steps earlier (up to 4 times); the gains leave x and y untracked
     demo_file = "humanoid_demo.npz"
-    demo_planner = GaitConfig(horizon=60, commit=3, iters=2)
+    demo_planner = GaitConfig(horizon=60, commit=3, iters=2, retries=4, backtrack=45, outlier_factor=50.0)
     demo_untracked = (0, 1)
     demo_task_options = ("terrain_height=0",)
+    demo_check_distance = 10.0
+    demo_action_std = 0.02  # 5% of the motors' range [-0.4, 0.4], as the walker's 0.05 of [-1, 1]
 
     def __init__(self, config: HumanoidRunConfig = HumanoidRunConfig()):
         self.config = config
