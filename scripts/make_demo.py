@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Literal
 
+import imageio.v3 as iio
 import mujoco
 import numpy as np
 import tyro
@@ -41,6 +42,7 @@ import tyro
 import policysearch  # noqa: F401  (float64)
 from policysearch import ilqr, tasks
 from policysearch.diagnostics import check_demo
+from policysearch.render import filmstrip
 from policysearch.tasks.demo import Demonstrated, model_digest
 
 
@@ -66,6 +68,7 @@ class DemoConfig:
     far: float | None = None  # check: the distance (m) a rollout must go without falling to count (None: the task's)
     seed: int = 0
     out: Path | None = None  # default: src/policysearch/tasks/assets/<the task's demo_file>
+    filmstrip: Path | None = None  # default: docs/img/<task>-demo.png, 8 frames of the nominal
 
 
 def main(cfg: DemoConfig) -> None:
@@ -118,6 +121,10 @@ def main(cfg: DemoConfig) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, X=X, U=U, K=K, meta=np.asarray(json.dumps(meta)))
     print(f"wrote {out}")
+    strip = cfg.filmstrip or Path("docs/img") / f"{task.name}-demo.png"
+    strip.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(strip, filmstrip(task, task.train_conditions[0], X, np.linspace(0, task.T - 1, 8).astype(int)))
+    print(f"wrote {strip}")
 
 
 if __name__ == "__main__":

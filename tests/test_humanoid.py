@@ -109,3 +109,14 @@ def test_demo_controller_runs_on_the_training_terrain_early_on(runner):
     X = LockstepSampler().sample(short, policy, conds, 2, jax.random.PRNGKey(0)).X.reshape(-1, short.T, short.dX)
     assert not short.fell(X).any()
     assert np.all(X[:, -1, 0] - X[:, 0, 0] > 1.5)  # (the nominal without feedback: 7 of these 8 fall)
+
+
+def test_filmstrip_shows_the_demo_side_by_side(runner):
+    from policysearch.render import filmstrip
+
+    demo = runner.demo()
+    img = filmstrip(runner, runner.train_conditions[0], demo.X, [0, 200], width=40, height=60)
+    assert img.shape == (60, 80, 3) and img.dtype == np.uint8
+    assert not np.array_equal(img[:, :40], img[:, 40:])  # two different poses (the camera follows)
+    with pytest.raises(ValueError, match="not MuJoCo's"):
+        filmstrip(tasks.make("reacher2d"), tasks.make("reacher2d").train_conditions[0], demo.X, [0])

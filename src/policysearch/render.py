@@ -64,6 +64,29 @@ def snapshot(model: mujoco.MjModel, data: mujoco.MjData, camera: str | int = -1,
         renderer.close()
 
 
+def filmstrip(task: Task, condition: Condition, X: np.ndarray, steps: Sequence[int], width: int = 240,
+              height: int = 320) -> np.ndarray:
+    """One image [height, width * len(steps), 3] (uint8): the states X [T, dX] of a task whose
+    state is MuJoCo's (qpos, qvel) at the given steps, side by side, from the task's camera
+    (e.g. a demonstration's nominal gait)."""
+    if not getattr(task, "state_is_qpos_qvel", False):
+        raise ValueError(f"filmstrip: the state of {task.name} is not MuJoCo's (qpos, qvel)")
+    model = task.model(condition)
+    data = mujoco.MjData(model)
+    task.reset(model, data, condition)
+    renderer = _renderer(model, height, width)
+    tiles = []
+    try:
+        for t in steps:
+            data.qpos[:], data.qvel[:] = X[t, :model.nq], X[t, model.nq:model.nq + model.nv]
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=task.camera)
+            tiles.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return np.concatenate(tiles, axis=1)
+
+
 def frames(
     task: Task,
     traj: Trajectories,
