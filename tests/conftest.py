@@ -36,3 +36,16 @@ def _release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+def assert_demo_fits(task, demo, limit: float) -> None:
+    """A shipped demonstration has the task's shapes, finite gains, actions within +-limit
+    (the motors' range), and was made with the task's frame_skip for its model file."""
+    import numpy as np
+
+    from policysearch.tasks.demo import model_digest
+
+    T, dX, dU = task.T, task.dX, task.dU
+    assert demo.X.shape == (T, dX) and demo.U.shape == (T, dU) and demo.K.shape == (T, dU, dX)
+    assert np.all(np.isfinite(demo.K)) and np.all(np.abs(demo.U) <= limit)
+    assert demo.meta["frame_skip"] == task.frame_skip and demo.meta["model_sha256"] == model_digest(task.xml)

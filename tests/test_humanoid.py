@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import assert_demo_fits
 from policysearch import tasks
 from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
-from policysearch.tasks import demo as demo_module
 
 
 @pytest.fixture(scope="module")
@@ -84,12 +84,9 @@ def runner():
 
 def test_demo_loads_and_is_a_flat_ground_run_from_the_first_pose(runner):
     demo = runner.demo()
-    T, dX, dU = runner.T, runner.dX, runner.dU
-    assert demo.X.shape == (T, dX) and demo.U.shape == (T, dU) and demo.K.shape == (T, dU, dX)
-    assert np.all(np.isfinite(demo.K)) and np.all(np.abs(demo.U) <= 0.4)  # inside the motors' range
-    meta = demo.meta
-    assert meta["frame_skip"] == runner.frame_skip and meta["task_options"] == ["terrain_height=0"]
-    assert meta["model_sha256"] == demo_module.model_digest("humanoid.xml")
+    assert_demo_fits(runner, demo, 0.4)
+    assert demo.meta["task_options"] == ["terrain_height=0"]
+    dU = runner.dU
     np.testing.assert_array_equal(demo.X[0], runner.initial_state(runner.train_conditions[0]))
     assert not runner.fell(demo.X[None])[0] and demo.X[-1, 0] - demo.X[0, 0] > 10.0  # 10 m without falling
     # an open-loop MuJoCo rollout on flat ground (the terrain starts flat: the first 0.5 s agree on it too)

@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from conftest import assert_demo_fits
 from policysearch import tasks
 from policysearch.config import GAIT_PLANNER, GaitConfig
 from policysearch.diagnostics import check_demo
 from policysearch.render import snapshot
 from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSampler
-from policysearch.tasks import locomotion
 from policysearch.tasks.base import ModelError, Physics
 from policysearch.tasks.locomotion import Hopper, Swimmer, Walker
 
@@ -212,11 +212,9 @@ def test_state_save_restore_reproduces_a_rollout(task):
 def test_demo_loads_with_the_documented_contents(walker):
     demo = walker.demo()
     T, dX, dU = walker.T, walker.dX, walker.dU
-    assert demo.X.shape == (T, dX) and demo.U.shape == (T, dU) and demo.K.shape == (T, dU, dX)
-    assert np.all(np.isfinite(demo.K)) and np.all(np.abs(demo.U) <= 1.0)  # inside the motors' range
+    assert_demo_fits(walker, demo, 1.0)  # shapes, the motors' range, made for the shipped model
     meta = demo.meta
-    assert meta["T"] == T and meta["dt"] == pytest.approx(walker.dt) and meta["frame_skip"] == walker.frame_skip
-    assert meta["model_sha256"] == locomotion.model_digest("walker.xml")  # made for the shipped model
+    assert meta["T"] == T and meta["dt"] == pytest.approx(walker.dt)
     config = json.loads(json.dumps(dataclasses.asdict(walker.config)))
     assert {k: config[k] for k in meta["task_config"]} == meta["task_config"]  # ... and cost
     assert all("push" in k for k in set(config) - set(meta["task_config"]))  # settings added since: pushes only
