@@ -445,7 +445,7 @@ def main(argv=None) -> None:
     p.add_argument("--no-figure2", action="store_true",
                    help="leave out paper 3's Figure 2 (the network baselines' sweep, benchmarks/figure2.py)")
     p.add_argument("--no-known", action="store_true",
-                   help="leave out paper 2's part (gps-known on the walker, push recovery)")
+                   help="leave out paper 2's part (gps-known on the walker, push recovery, the humanoid's demonstration)")
     args = p.parse_args(argv)
     if args.into and args.write:
         p.error("--into and --write: give one (--into updates a page, --write makes a whole one)")
@@ -521,12 +521,14 @@ def main(argv=None) -> None:
         lines += figure1.part(ROOT / "runs" / "bench", sweep_img, console, args.figure1_finished_only)
     if not args.no_known:
         import gps_known_walker
+        import humanoid_demo
         import push_recovery
 
         lines += gps_known_walker.part(10, args.seeds, ROOT / "runs" / "gps-known-walker", console)
         lines += push_recovery.part("gps", args.seeds, 30, ROOT / "runs" / "push-recovery",
                                     Path(args.write).parent / "img" if args.write else ROOT / "runs" / "push-recovery",
                                     console)
+        lines += humanoid_demo.part(console)
     if not args.no_figure2:
         import figure2
 
