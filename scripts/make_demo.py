@@ -34,15 +34,16 @@ import time
 from pathlib import Path
 from typing import Literal
 
+import policysearch  # noqa: F401, I001  (first: float64, and MUJOCO_GL before MuJoCo is imported)
+
 import imageio.v3 as iio
 import mujoco
 import numpy as np
 import tyro
 
-import policysearch  # noqa: F401  (float64)
 from policysearch import ilqr, tasks
 from policysearch.diagnostics import check_demo
-from policysearch.render import filmstrip
+from policysearch.render import RenderError, filmstrip
 from policysearch.tasks.demo import Demonstrated, model_digest
 
 
@@ -122,8 +123,13 @@ def main(cfg: DemoConfig) -> None:
     np.savez(out, X=X, U=U, K=K, meta=np.asarray(json.dumps(meta)))
     print(f"wrote {out}")
     strip = cfg.filmstrip or Path("docs/img") / f"{task.name}-demo.png"
+    try:
+        image = filmstrip(task, task.train_conditions[0], X, np.linspace(0, task.T - 1, 8).astype(int))
+    except RenderError as e:
+        print(f"no filmstrip: {e}")
+        return
     strip.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(strip, filmstrip(task, task.train_conditions[0], X, np.linspace(0, task.T - 1, 8).astype(int)))
+    iio.imwrite(strip, image)
     print(f"wrote {strip}")
 
 
