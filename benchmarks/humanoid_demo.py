@@ -35,7 +35,8 @@ def rollouts(task, conditions, action_std: float, samples: int, seed: int) -> np
 
 def measure(samples: int = 5, action_std: float = 0.02, seed: int = 0) -> list[dict]:
     """One row per (ground, conditions, action noise)."""
-    rough, flat = tasks.make("humanoid-run"), tasks.make("humanoid-run", list(tasks.make("humanoid-run").demo_task_options))
+    rough = tasks.make("humanoid-run")
+    flat = tasks.make("humanoid-run", list(rough.demo_task_options))
     rows = []
     for ground, task in (("flat (as planned)", flat), ("terrain", rough)):
         for split in ("train", "test"):

@@ -59,13 +59,13 @@ class DemoConfig:
     tail: int | None = None  # steps planned beyond the episode for the gains
     track_state: float | None = None  # gains: + track_state |x - X_t|^2
     track_action: float | None = None  # gains: + track_action |u - U_t|^2
-    outlier_factor: float | None = None  # gains: a step whose Jacobian's norm passes this x the median takes its neighbour's
+    outlier_factor: float | None = None  # gains: a step whose Jacobian passes this x the median takes its neighbour's
     retries: int | None = None  # a window that falls is replanned from `backtrack` steps earlier, this many times
     backtrack: int | None = None  # control steps a retry goes back
     eval_conditions: int = 50  # check: initial states drawn around the first training pose
     eval_samples: int = 2  # check: rollouts per initial state (different action noise)
     state_noise: float = 0.01  # check: std of the Gaussian qpos/qvel noise
-    action_std: float | None = None  # check: std of the controller's action noise (None: the task's demo_action_std)
+    action_std: float | None = None  # check: the controller's action noise (None: the task's demo_action_std)
     far: float | None = None  # check: the distance (m) a rollout must go without falling to count (None: the task's)
     seed: int = 0
     out: Path | None = None  # default: src/policysearch/tasks/assets/<the task's demo_file>

@@ -635,9 +635,9 @@ def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_acti
     u_t = U_t + K_t (x_t - X_t). One backward pass on MuJoCo's linearization along the gait, in
     the motors' commands (not the squashed variable). The linearization is MuJoCo's in its
     tangent space, mapped to the task's state x by G = dx/ds (`known_dynamics`; the identity
-    where x is MuJoCo's (qpos, qvel) without a free joint). outlier_factor > 0: a step whose A is a `derivative_outliers` step gets the
-    nearest other step's (A, B); without that, one such step on a pushed walker's gait gave a
-    gain of 2e4 where the others' are below 50.
+    where x is MuJoCo's (qpos, qvel) without a free joint). outlier_factor > 0: a step whose A
+    is a `derivative_outliers` step gets the nearest other step's (A, B); without that, one
+    such step on a pushed walker's gait gave a gain of 2e4 where the others' are below 50.
 
     Raises:
       RuntimeError: the backward pass met a control Hessian that is not positive definite.
