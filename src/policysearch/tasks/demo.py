@@ -77,7 +77,7 @@ class Demonstrated:
     demo_untracked: ClassVar[tuple[int, ...]] = (0,)
     demo_task_options: ClassVar[tuple[str, ...]] = ()
     demo_check_distance: ClassVar[float] = 3.0  # m: scripts/make_demo.py's check counts rollouts that go this far
-    demo_action_std: ClassVar[float] = 0.05  # the initial controller's action noise (the walker's: 5% of its motors' range)
+    demo_action_std: ClassVar[float] = 0.05  # the initial controller's action noise (walker: 5% of its range)
 
     def demo_path(self):
         """Where the shipped demonstration is: assets/`demo_file` in the package."""
@@ -91,7 +91,8 @@ class Demonstrated:
         """
         path = self.demo_path()
         if not path.is_file():
-            raise ModelError(f"{self.name} demonstration not found: {path}; run scripts/make_demo.py --task {self.name}")
+            raise ModelError(f"{self.name} demonstration not found: {path}; "
+                             f"run scripts/make_demo.py --task {self.name}")
         try:
             demo = read_demo(path)
         except (OSError, ValueError, KeyError) as e:

@@ -76,8 +76,8 @@ class HumanoidRunConfig:
     push_duration: float = 0.105  # s every push lasts: 7 control steps (paper 2: 100 ms)
 
     def __post_init__(self):
-        check_ranges(self, nonnegative=("ramp_time", "w_speed", "w_lateral", "w_height", "w_upright", "w_action", "terrain_height",
-                                        "flat_start", "init_noise"),
+        check_ranges(self, nonnegative=("ramp_time", "w_speed", "w_lateral", "w_height", "w_upright", "w_action",
+                                        "terrain_height", "flat_start", "init_noise"),
                      positive=("terrain_scale", "push_duration"))
 
 

@@ -56,7 +56,7 @@ import policysearch
 from policysearch._lazy import lazy
 from policysearch.config import GaitConfig
 from policysearch.tasks.base import CanFall, Condition, Push, Task, TaskOptionError, check_ranges, load_model
-from policysearch.tasks.demo import Demo, Demonstrated, model_digest, read_demo, tracking_controller  # noqa: F401 (re-exported)
+from policysearch.tasks.demo import Demo, Demonstrated, model_digest, read_demo, tracking_controller  # noqa: F401
 
 if TYPE_CHECKING:
     from policysearch.lingauss import LinearGaussian
