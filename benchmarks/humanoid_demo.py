@@ -24,7 +24,7 @@ from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
 NOISE_FREE = 1e-9  # the sampler's Gaussian controller needs a positive variance
 
 
-def rollouts(task, conditions, action_std: float, samples: int, seed: int) -> np.ndarray:
+def rollouts(task, conditions, action_std: float, samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Distance before falling [len(conditions) * samples] (the task's metric) and fell [same]."""
     ctrl = task.demo_controller(action_std=action_std)
     policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conditions)), ctrl))
@@ -37,18 +37,16 @@ def measure(samples: int = 5, action_std: float = 0.02, seed: int = 0) -> list[d
     """One row per (ground, conditions, action noise)."""
     rough = tasks.make("humanoid-run")
     flat = tasks.make("humanoid-run", list(rough.demo_task_options))
+    cases = (("flat (as planned)", flat, "train", flat.train_conditions),
+             ("terrain", rough, "train", rough.train_conditions), ("terrain", rough, "test", rough.test_conditions))
     rows = []
-    for ground, task in (("flat (as planned)", flat), ("terrain", rough)):
-        for split in ("train", "test"):
-            if ground.startswith("flat") and split == "test":
-                continue
-            conds = task.train_conditions if split == "train" else task.test_conditions
-            for std, n in ((NOISE_FREE, 1), (action_std, samples)):
-                dist, fell = rollouts(task, conds, std, n, seed)
-                rows.append({"ground": ground, "conditions": f"{split} ({len(conds)})",
-                             "action std": 0.0 if std == NOISE_FREE else std, "rollouts": len(dist),
-                             "fell": float(fell.mean()), "median m": float(np.median(dist)),
-                             "min m": float(dist.min()), "max m": float(dist.max())})
+    for ground, task, split, conds in cases:
+        for std, n in ((NOISE_FREE, 1), (action_std, samples)):
+            dist, fell = rollouts(task, conds, std, n, seed)
+            rows.append({"ground": ground, "conditions": f"{split} ({len(conds)})",
+                         "action std": 0.0 if std == NOISE_FREE else std, "rollouts": len(dist),
+                         "fell": float(fell.mean()), "median m": float(np.median(dist)),
+                         "min m": float(dist.min()), "max m": float(dist.max())})
     return rows
 
 
