@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from rich.console import Console
 from rich.table import Table
@@ -27,7 +26,7 @@ NOISE_FREE = 1e-9  # the sampler's Gaussian controller needs a positive variance
 def rollouts(task, conditions, action_std: float, samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Distance before falling [len(conditions) * samples] (the task's metric) and fell [same]."""
     ctrl = task.demo_controller(action_std=action_std)
-    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conditions)), ctrl))
+    policy = LinearGaussianPolicy.shared(ctrl, len(conditions))
     traj = LockstepSampler().sample(task, policy, conditions, samples, jax.random.PRNGKey(seed))
     dist = np.concatenate([task.metric(traj.X[i], traj.U[i], c) for i, c in enumerate(conditions)])
     return dist, task.fell(traj.X.reshape(-1, task.T, task.dX))

@@ -23,8 +23,6 @@ import argparse
 import io
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from rich.console import Console
 from rich.table import Table
@@ -72,8 +70,7 @@ def grid(task, policy) -> np.ndarray:
 
 def demo_policy(task):
     ctrl = task.demo_controller(action_std=0.05)
-    M = len(task.test_conditions)
-    return LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * M), ctrl))
+    return LinearGaussianPolicy.shared(ctrl, len(task.test_conditions))
 
 
 def trained(algo: str, seed: int, iterations: int, runs: Path, console: Console) -> Path:

@@ -476,8 +476,12 @@ def main(argv=None) -> None:
         else:
             flags = " ".join(f"--ALGO.traj.{k.replace('_', '-')} {v:g}" for k, v in spec.traj.items())
             settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""
+        from policysearch import tasks
+
+        made = tasks.make(task)
         lines += [f"## {task} ({iterations} iterations, 5 samples per condition per iteration{settings})", "",
-                  f"Paper 3: {spec.paper}.", ""]
+                  f"Paper 3: {spec.paper}. The task: `{tasks.resolve(task)}`, {len(made.train_conditions)} training "
+                  f"and {len(made.test_conditions)} test conditions.", ""]
         if into is not None:
             lines += [f"This section: `python benchmarks/results.py {' '.join(sys.argv[1:] if argv is None else argv)}`.",
                       ""]
@@ -486,9 +490,7 @@ def main(argv=None) -> None:
         if args.write:
             img = Path(args.write).parent / "img" / f"results-{task}.png"
             img.parent.mkdir(parents=True, exist_ok=True)
-            from policysearch import tasks
-
-            figure(task, results, img, tasks.make(task).metric_name)
+            figure(task, results, img, made.metric_name)
             lines += [f"![{task}](img/{img.name})", ""]
             if task in ("peg2d", "peg3d"):
                 lines += [_test_gif(task, results, args, img.parent), ""]

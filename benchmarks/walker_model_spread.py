@@ -54,8 +54,7 @@ def main() -> None:
     ctrl = task.demo_controller()
     n, held = args.samples, 5
     M, T, dX, dU = len(task.train_conditions), task.T, task.dX, task.dU
-    stacked = jax.tree.map(lambda a: jnp.stack([a] * M), ctrl)
-    traj = LockstepSampler().sample(task, LinearGaussianPolicy(stacked), task.train_conditions, 20 + held,
+    traj = LockstepSampler().sample(task, LinearGaussianPolicy.shared(ctrl, M), task.train_conditions, 20 + held,
                                     jax.random.PRNGKey(args.seed), record=True)
     X, U, phys = traj.X[0], traj.U[0], traj.physics[0]
     plant = ilqr.Plant(task, task.train_conditions[0])

@@ -30,7 +30,7 @@ def walker():
     """The walker's stabilized demonstration for 80 steps: the feet land on the floor and lift off."""
     task = Walker(dataclasses.replace(Walker().config, T=80))
     conds = task.train_conditions[:2]
-    return task, conds, stacked([task.demo_controller(action_std=0.1)] * len(conds))
+    return task, conds, LinearGaussianPolicy.shared(task.demo_controller(action_std=0.1), len(conds))
 
 
 def hopper():

@@ -37,7 +37,7 @@ def test_tasks_and_algos_list_what_exists():
         (["bench"], "bench needs a SPEC file: policysearch bench SPEC.toml"),
         (["bench", "no-such-spec.toml"], "no SPEC file at no-such-spec.toml"),
         (["bench", str(SPECS / "paper3-figure1.toml"), "--tasks", "walker", "--out", "/nonexistent/x"],
-         "--tasks walker: not a task of the SPEC paper3-figure1 (it has: peg2d, peg3d, octopus, swimmer)"),
+         "--tasks walker: not a task of the SPEC paper3-figure1 (it has: peg2d, peg3d, octopus-v0, swimmer)"),
         (["train", "--task-options", "foo=1"], "valid options: T, frame_skip, wu"),
         (["train", "--task-options", "T=ten"], "task option T='ten' of reacher2d-v0 is not a valid int"),
         (["train", "--task", "peg2d", "--task-options", "T=1"], "T=1 of peg2d-v1 is out of range; allowed: >= 2"),

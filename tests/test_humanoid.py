@@ -102,7 +102,7 @@ def test_demo_controller_runs_on_the_training_terrain_early_on(runner):
     short = type(runner)(dataclasses.replace(runner.config, T=100))  # the first 1.5 s
     ctrl = short.demo_controller(action_std=0.02)
     conds = short.train_conditions
-    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conds)), ctrl))
+    policy = LinearGaussianPolicy.shared(ctrl, len(conds))
     X = LockstepSampler().sample(short, policy, conds, 2, jax.random.PRNGKey(0)).X.reshape(-1, short.T, short.dX)
     assert not short.fell(X).any()
     assert np.all(X[:, -1, 0] - X[:, 0, 0] > 1.5)  # (the nominal without feedback: 7 of these 8 fall)

@@ -240,7 +240,7 @@ def test_stabilized_demo_does_not_fall_early(walker):
     short = Walker(dataclasses.replace(walker.config, T=150))  # the first 1.5 s
     ctrl = short.demo_controller(action_std=0.05)
     conds = short.train_conditions
-    policy = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * len(conds)), ctrl))
+    policy = LinearGaussianPolicy.shared(ctrl, len(conds))
     traj = LockstepSampler().sample(short, policy, conds, 3, jax.random.PRNGKey(0))
     X = traj.X.reshape(-1, short.T, short.dX)
     assert not short.fell(X).any()

@@ -31,8 +31,8 @@ def random_state(task, model, data, cond, rng):
 
 def test_dimensions_and_underactuation(task):
     d = task.describe()
-    assert tasks.resolve("octopus") == "octopus-v0" == d["id"]
-    assert (d["dX"], d["dO"], d["dU"], d["T"], d["train"], d["test"]) == (52, 52, 16, 50, 4, 4)
+    assert tasks.resolve("octopus") == "octopus-v1" == d["id"]
+    assert (d["dX"], d["dO"], d["dU"], d["T"], d["train"], d["test"]) == (52, 52, 16, 50, 8, 4)
     assert d["dt"] == pytest.approx(0.05)
     assert d["dX"] >= 30 and d["dU"] >= 16 and len(task.state_labels) == task.dX
     model = task.model(task.train_conditions[0])

@@ -45,7 +45,7 @@ def test_peg_best_iteration_counts_only_within_the_sample_budget():
 
 def test_octopus_is_measured_against_the_tip_s_initial_distance():
     start = results.initial_distances("octopus", "train")
-    assert len(start) == 4 and all(0.4 < d < 1.0 for d in start)  # the arm starts straight, 0.5-1 from each target
+    assert len(start) == 8 and all(0.4 < d < 1.0 for d in start)  # the arm starts straight, 0.5-1 from each target
     row = {f"policy/train{m}": str(0.09 * d) for m, d in enumerate(start)}
     row.update({f"policy/test{m}": str(0.5) for m in range(4)})
     lines = {what: (values, met) for what, values, met in results.target_lines("octopus", [[row]], results.SPECS["octopus"])}
@@ -160,7 +160,7 @@ def test_figure1_claims_are_judged_from_the_sweep():
     from policysearch import bench
 
     spec = bench.load_spec(figure1.SPEC)
-    good = {(t, "lqr-gmm-5"): [(20, 0.5), (60, 0.05), (2000, 0.01)] for t in ("peg2d", "peg3d", "octopus")}
+    good = {(t, "lqr-gmm-5"): [(20, 0.5), (60, 0.05), (2000, 0.01)] for t in ("peg2d", "peg3d", "octopus-v0")}
     good[("swimmer", "lqr-gmm-5")] = [(20, 0.1), (200, 0.9)]
     good[("peg3d", "ilqg")] = [(0, 0.2), (0, 0.09)]
     lines = "\n".join(figure1.claims(spec, _fig1_results(spec, good)))
@@ -216,8 +216,8 @@ def test_figure2_claims_are_judged_from_the_sweep():
     assert "RWR's most training slots in any seed: 1 (paper: 1)" in lines
     assert "cem-net-20: 50% of the network's rollouts fell" in lines
     assert "the baselines' half holds (every one falls in more than 20%); GPS's own walker jobs" in lines
-    for fell_gps, verdict in ((0.1, "holds (mdgps-5 stand; every baseline falls"), (1.0, "and so does GPS (mdgps-5 100%)")):
-        with_gps = results_ + [{"key": ("walker", "mdgps-5", s), "status": "done",
+    for fell_gps, verdict in ((0.1, "holds (mdgps-5-walker stand; every baseline falls"), (1.0, "and so does GPS (mdgps-5-walker 100%)")):
+        with_gps = results_ + [{"key": ("walker", "mdgps-5-walker", s), "status": "done",
                                 "rows": _fig2_rows([(40, 1.0)], fell=fell_gps)} for s in spec.seeds]
         assert verdict in "\n".join(figure2.claims(spec, with_gps))
     # a baseline that finds 3 of 4 training and test slots, and one that stands, turn the verdicts

@@ -39,6 +39,20 @@ def test_same_key_same_rollouts_and_threads_agree(task):
         np.testing.assert_allclose(a.X[m, :, 0], np.broadcast_to(task.initial_state(cond), (4, task.dX)))
 
 
+def test_one_controller_shared_by_every_condition(task):
+    """LinearGaussianPolicy.shared(c, M) samples as M stacked copies of c; a stack is refused."""
+    c = lingauss.init_pd(task.initial_state(task.train_conditions[0]), task.dU, task.T, task.pos_idx, task.vel_idx,
+                         gains=1.0, init_var=0.5)
+    M = len(task.train_conditions)
+    copies = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * M), c))
+    a = LockstepSampler().sample(task, LinearGaussianPolicy.shared(c, M), task.train_conditions, 3, jax.random.PRNGKey(2))
+    b = LockstepSampler().sample(task, copies, task.train_conditions, 3, jax.random.PRNGKey(2))
+    np.testing.assert_array_equal(a.X, b.X)
+    assert not np.allclose(a.X[0], a.X[1])  # the conditions' own starts
+    with pytest.raises(ValueError, match=r"shared takes one controller, K \[T, dU, dX\]; got K of shape \(2, "):
+        LinearGaussianPolicy.shared(jax.tree.map(lambda a: jnp.stack([a] * 2), c), M)
+
+
 def test_rollout_matches_a_plain_mujoco_loop(task):
     """The batched sampler steps MuJoCo exactly as a hand-written loop does."""
     pol = controllers(task)

@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -39,8 +38,7 @@ def check_demo(task, X: np.ndarray, U: np.ndarray, K: np.ndarray, starts: int = 
         v = np.asarray(home.qvel, float) + state_std * rng.normal(size=model.nv)
         conds.append(Condition(f"check{i}", tuple(q.tolist()), tuple(v.tolist())))
     ctrl = tracking_controller(X, U, K, action_std)
-    stacked = jax.tree.map(lambda a: jnp.stack([a] * starts), ctrl)
-    traj = LockstepSampler().sample(task, LinearGaussianPolicy(stacked), conds, samples, jax.random.PRNGKey(seed))
+    traj = LockstepSampler().sample(task, LinearGaussianPolicy.shared(ctrl, starts), conds, samples, jax.random.PRNGKey(seed))
     Xs = traj.X.reshape(-1, task.T, task.dX)
     fell, dist = task.fell(Xs), Xs[:, -1, 0] - Xs[:, 0, 0]
     return {

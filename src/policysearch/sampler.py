@@ -182,6 +182,14 @@ class LinearGaussianPolicy:
         self.k = np.asarray(ctrl.k)
         self.L = np.asarray(ctrl.chol_S)
 
+    @classmethod
+    def shared(cls, ctrl: LinearGaussian, M: int) -> LinearGaussianPolicy:
+        """One controller (K [T, dU, dX] ...) acting on each of M conditions (e.g. a
+        demonstration's tracking controller sampled from several starts)."""
+        if np.ndim(ctrl.K) != 3:
+            raise ValueError(f"shared takes one controller, K [T, dU, dX]; got K of shape {np.shape(ctrl.K)}")
+        return cls(LinearGaussian(*(np.broadcast_to(np.asarray(a), (M,) + np.shape(a)) for a in ctrl)))
+
     def check(self, M: int, T: int, dX: int, dU: int) -> None:
         """Raises ValueError unless the controllers fit M conditions of a task with T steps,
         dX states and dU actions."""

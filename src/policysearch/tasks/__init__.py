@@ -45,7 +45,8 @@ from policysearch.tasks.base import (Condition, ModelError, Physics, Task, TaskO
 _BUILTIN: dict[str, str] = {
     "reacher2d-v0": "policysearch.tasks.reacher2d:Reacher2D",
     "pointmass-v0": "policysearch.tasks.pointmass:PointMass",
-    "octopus-v0": "policysearch.tasks.octopus:Octopus",
+    "octopus-v0": "policysearch.tasks.octopus:OctopusV0",
+    "octopus-v1": "policysearch.tasks.octopus:Octopus",
     "peg2d-v0": "policysearch.tasks.peg:Peg2DCircle",
     "peg2d-v1": "policysearch.tasks.peg:Peg2D",
     "peg3d-v0": "policysearch.tasks.peg:Peg3D",

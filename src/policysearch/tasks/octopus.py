@@ -30,7 +30,9 @@ State x [dX = 3 H + 4 = 52] for H = 16 hinges and 16 muscles: hinge angles q
 target (px - gx, py - gy) and its velocity (vx, vy). The policy observes the
 whole state. Actions u [dU = 16]: muscle commands, the left (counterclockwise-
 bending) and right muscle of compartment 0, then of compartment 1, ...
-Conditions differ in the target; the arm starts straight along +x, at rest.
+Conditions differ in the target: eight training targets (four and their mirror
+images across the arm's axis; v0 has the four only) and four test targets between
+them. The arm starts straight along +x, at rest.
 
 Cost: the reference code's end-effector cost, a small action penalty plus the
 l1/l2 distance penalty on the tip's offset, ten times heavier at the last step.
@@ -105,8 +107,11 @@ class OctopusConfig:
 
 
 # Targets (x, y) in metres; the arm's base is at the origin and it starts straight along +x.
-# Initial tip distances about 0.5 - 1.0.
-TRAIN_TARGETS = ((0.70, 0.45), (0.55, -0.55), (0.30, 0.65), (0.80, -0.45))
+# Initial tip distances about 0.5 - 1.0. v0 trains on four; v1 on those four and their mirror
+# images across the arm's axis (the arm and its start are symmetric about it), so that every
+# test target lies between training targets (docs/design.md, "Octopus: the test targets").
+TRAIN_TARGETS_V0 = ((0.70, 0.45), (0.55, -0.55), (0.30, 0.65), (0.80, -0.45))
+TRAIN_TARGETS = TRAIN_TARGETS_V0 + tuple((x, -y) for x, y in TRAIN_TARGETS_V0)
 TEST_TARGETS = ((0.65, 0.50), (0.45, -0.65), (0.45, 0.55), (0.75, -0.40))
 
 
@@ -192,7 +197,8 @@ def octopus_xml(c: OctopusConfig) -> str:
 
 class Octopus(Task):
     name = "octopus"
-    version = 0
+    version = 1  # 1: eight training targets (0: four, `OctopusV0`)
+    train_targets: tuple[tuple[float, float], ...] = TRAIN_TARGETS
     metric_name = "final distance to target"
     camera = "top"
 
@@ -223,7 +229,7 @@ class Octopus(Task):
         self.pos_idx = self.servo_hinge
         self.vel_idx = H + self.servo_hinge
         q0 = (0.0,) * H
-        self.train_conditions = tuple(Condition(f"train{i}", q0, q0, goal=g) for i, g in enumerate(TRAIN_TARGETS))
+        self.train_conditions = tuple(Condition(f"train{i}", q0, q0, goal=g) for i, g in enumerate(self.train_targets))
         self.test_conditions = tuple(Condition(f"test{i}", q0, q0, goal=g) for i, g in enumerate(TEST_TARGETS))
 
     def make_model(self, condition: Condition) -> mujoco.MjModel:
@@ -274,3 +280,13 @@ class Octopus(Task):
 
     def metric(self, X, U, condition):
         return np.linalg.norm(X[:, -1, self.tip_idx], axis=-1)
+
+
+class OctopusV0(Octopus):
+    """octopus-v0, kept so that its runs resume and evaluate: four training targets (v1's first
+    four), the same four test targets. Its networks (`mdgps`) met the training target but not
+    the test one: a test target outside the training ones was reached no better than the
+    nearest training target's trajectory would (docs/design.md)."""
+
+    version = 0
+    train_targets = TRAIN_TARGETS_V0
