@@ -47,6 +47,18 @@ def test_dimensions_and_underactuation(task):
     assert np.linalg.matrix_rank(moment) == 8 < model.nv
 
 
+def test_v1_trains_on_v0_s_targets_and_their_mirror_images(task):
+    """octopus-v1's eight training targets are v0's four and those mirrored across the arm's axis;
+    both versions test on the same four targets, each between training targets in y."""
+    v0 = tasks.make("octopus-v0")
+    goals, old = [c.goal for c in task.train_conditions], [c.goal for c in v0.train_conditions]
+    assert len(old) == 4 and goals[:4] == old and goals[4:] == [(x, -y) for x, y in old]
+    assert [c.goal for c in task.test_conditions] == [c.goal for c in v0.test_conditions]
+    for gx, gy in (c.goal for c in task.test_conditions):
+        same_side = [(x, y) for x, y in goals if np.sign(y) == np.sign(gy)]
+        assert min(x for x, _ in same_side) < gx < max(x for x, _ in same_side)
+
+
 def test_loads_steps_and_renders(task):
     cond = task.train_conditions[0]
     model = task.model(cond)
