@@ -472,7 +472,8 @@ def main(argv=None) -> None:
         results = {algo: [run_job(args.runs, task, algo, s, iterations, console) for s in args.seeds]
                    for algo in args.algos}
         if spec.algos:
-            settings = "; the task's settings: " + "; ".join(f"`{settings_flags(spec, a)}`" for a in args.algos)
+            settings = "; the task's settings: " + "; ".join(f"`{flags}`" if (flags := settings_flags(spec, a))
+                                                             else f"{a}: the defaults" for a in args.algos)
         else:
             flags = " ".join(f"--ALGO.traj.{k.replace('_', '-')} {v:g}" for k, v in spec.traj.items())
             settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""

@@ -195,6 +195,10 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
     options = data.get("task_options", {})
     if not isinstance(options, dict) or set(options) - set(task_ids):
         raise SpecError(f"{source}: task_options must be a table keyed by the SPEC's tasks")
+    for t, v in options.items():
+        if not isinstance(v, list) or not all(isinstance(o, str) for o in v):
+            raise SpecError(f"{source}: task_options.{t} must be a list of KEY=VALUE strings (e.g. [\"T=150\"]), "
+                            f"got {v!r}")
     options = {t: tuple(v) for t, v in options.items()}
     for t, v in options.items():
         try:
@@ -202,20 +206,28 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
         except InputError as e:
             raise SpecError(f"{source}: task_options.{t}: {e}") from None
     thresholds = {}
-    for t, th in data.get("thresholds", {}).items():
+    raw_thresholds = data.get("thresholds", {})
+    if not isinstance(raw_thresholds, dict):
+        raise SpecError(f"{source}: thresholds must be a table keyed by the SPEC's tasks, got {raw_thresholds!r}")
+    for t, th in raw_thresholds.items():
         if t not in task_ids:
             raise SpecError(f"{source}: thresholds.{t} is not one of the SPEC's tasks ({', '.join(task_ids)})")
-        if not isinstance(th, dict) or set(th) - {"value", "below"} or not isinstance(th.get("value"), (int, float)):
-            raise SpecError(f"{source}: thresholds.{t} must be {{ value = NUMBER, below = true|false }}")
-        thresholds[t] = Threshold(float(th["value"]), bool(th.get("below", True)))
+        if not isinstance(th, dict) or set(th) - {"value", "below"} or not _finite(th.get("value")) \
+                or not isinstance(th.get("below", True), bool):
+            raise SpecError(f"{source}: thresholds.{t} must be {{ value = NUMBER, below = true|false }} with a finite "
+                            f"NUMBER, got {th!r}")
+        thresholds[t] = Threshold(float(th["value"]), th.get("below", True))
     raw = _need(data, "variants", list, source)
     if not raw:
         raise SpecError(f"{source}: variants must list at least one [[variants]] table")
     variants = []
     for i, v in enumerate(raw):
         where = f"{source}: variants[{i}]"
-        if not isinstance(v, dict) or set(v) - VARIANT_KEYS:
-            raise SpecError(f"{where}: allowed keys: {', '.join(sorted(VARIANT_KEYS))}")
+        if not isinstance(v, dict):
+            raise SpecError(f"{where}: must be a [[variants]] table, got {v!r}")
+        if set(v) - VARIANT_KEYS:
+            raise SpecError(f"{where}: unknown key {sorted(set(v) - VARIANT_KEYS)[0]!r}; allowed: "
+                            f"{', '.join(sorted(VARIANT_KEYS))}")
         label = _need(v, "label", str, where)
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", label):
             raise SpecError(f"{where}: label={label!r} must be letters, digits, '.', '_', '+' or '-'")
@@ -225,8 +237,11 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
             raise SpecError(f"{where}: {e}") from None
         config = _settings(entry.config_cls, v.get("settings", {}), f"{where} ({label}).settings")
         paper = v.get("paper", {})
-        if not isinstance(paper, dict) or not all(isinstance(p, (int, float)) for p in paper.values()):
-            raise SpecError(f"{where}: paper must be a table of task = samples")
+        if not isinstance(paper, dict) or not all(_finite(p) and p >= 0 for p in paper.values()):
+            raise SpecError(f"{where}: paper must be a table of task = samples (numbers >= 0), got {paper!r}")
+        if set(paper) - set(task_ids):
+            raise SpecError(f"{where}: paper.{sorted(set(paper) - set(task_ids))[0]} is not one of the SPEC's tasks "
+                            f"({', '.join(task_ids)})")
         iterations = v.get("iterations")
         if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool)
                                        or iterations < 1):
@@ -243,6 +258,11 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
     if len(set(labels)) != len(labels):
         raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
     return Spec(name, tuple(task_ids), tuple(seeds), budget, tuple(variants), x, metric, options, thresholds)
+
+
+def _finite(value) -> bool:
+    """A TOML number (not a boolean) that is finite."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def load_spec(path: str | Path) -> Spec:
@@ -355,6 +375,15 @@ def run_job(job: Job) -> dict:
         jax.clear_caches()
 
 
+def _make_dir(path: Path, what: str) -> None:
+    """Creates path (and its parents); one line naming `what` when it cannot be a directory."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{what}: cannot make the directory {str(path)!r} ({e.strerror or type(e).__name__})") \
+            from None
+
+
 def _ray():
     try:
         import ray
@@ -379,7 +408,12 @@ def execute(job_list: list[Job], address: str | None = None, serial: bool = Fals
         return results
     started_here = not ray.is_initialized()
     if started_here:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+        except Exception as e:  # noqa: BLE001 (Ray's own errors: no cluster there, a malformed address, ...)
+            where = f"--address {address}" if address else "a local Ray instance"
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise InputError(f"{where}: Ray could not start or connect: {first}") from None
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
         pending = {remote.remote(job): i for i, job in enumerate(job_list)}
@@ -526,8 +560,11 @@ def sweep(cfg, console=None) -> list[dict]:
     from policysearch.rundir import write_text
 
     console = console or Console()
+    if cfg.serial and cfg.address is not None:
+        raise InputError(f"--serial runs the jobs in this process and --address {cfg.address} sends them to a Ray "
+                         "cluster: give one of them")
     ray = None if cfg.serial else _ray()
-    if cfg.address is not None and not cfg.serial and ray is None:
+    if cfg.address is not None and ray is None:
         raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
     spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants), tuple(cfg.seeds))
     job_list = jobs(spec, cfg.out)
@@ -535,7 +572,11 @@ def sweep(cfg, console=None) -> list[dict]:
         raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(cfg.variants)} on the tasks "
                         f"{' '.join(spec.tasks)}")
     root = Path(cfg.out) / spec.name
-    root.mkdir(parents=True, exist_ok=True)
+    out = Path(cfg.write) if cfg.write else root / "results.md"
+    if out.is_dir():
+        raise InputError(f"--write {out} is a directory; give the page's file, e.g. --write {out / 'results.md'}")
+    _make_dir(root, f"--out {cfg.out}")  # both checked before any job runs
+    _make_dir(out.parent / "img", f"--write {out}")
     mode = "in this process" if ray is None else f"as Ray tasks ({cfg.address or 'this machine'})"
     console.print(f"sweep {spec.name}: {len(job_list)} jobs {mode}, into {root}")
     log = root / "sweep.log"
@@ -551,11 +592,14 @@ def sweep(cfg, console=None) -> list[dict]:
             f.write(time.strftime("%Y-%m-%d %H:%M:%S ") + line + "\n")
 
     results = execute(job_list, cfg.address, cfg.serial, progress)
-    out = Path(cfg.write) if cfg.write else root / "results.md"
     img = out.parent / "img"
     write_text(out, "\n".join(page(spec, results, img, "img")) + "\n")
     console.print(f"wrote {out}")
     failed = [r for r in results if r["status"] != "done"]
     if failed:
         raise RunError(f"{len(failed)} of {len(results)} jobs failed (their errors: {log})")
+    rows = [row for r in results for row in r["rows"]]
+    if rows and not any(spec.metric in row for row in rows):
+        raise SpecError(f"{cfg.spec}: metric={spec.metric!r} is not a column of the jobs' metrics.csv; they have: "
+                        f"{', '.join(sorted(set().union(*rows)))}")
     return results

@@ -269,6 +269,10 @@ def _tasks(args: list[str]) -> None:
         os.environ["MUJOCO_GL"] = "disable"
     from policysearch import tasks
 
+    if args in (["-h"], ["--help"]):
+        print("usage: policysearch tasks [NAME]\n\nLists the tasks with their dimensions; with NAME (an id, a short "
+              "name, module:Class or file.py:Class), that task's options (--task-options KEY=VALUE).")
+        return
     if len(args) > 1 or (args and args[0].startswith("-")):
         _fail(f"`policysearch tasks` takes at most one task id, got {' '.join(args)}")
     if args:
@@ -317,6 +321,10 @@ def _task_options(task_id: str) -> None:
 def _algos(args: list[str]) -> None:
     from policysearch import algos
 
+    if args in (["-h"], ["--help"]):
+        print("usage: policysearch algos\n\nLists the algorithms (--algo NAME) with their config classes; "
+              "`policysearch train --algo NAME --help` shows one's settings.")
+        return
     if args:
         _fail(f"`policysearch algos` takes no arguments, got {' '.join(args)}")
     table = Table(title="algorithms")
@@ -349,6 +357,9 @@ def _on_interrupt(signum, frame) -> None:
         stream = sys.__stderr__ or sys.stderr
         stream.write(f"policysearch: {message}\n")
         stream.flush()
+        ray = sys.modules.get("ray")  # a sweep's local Ray instance: its daemons outlive os._exit
+        if ray is not None and getattr(ray, "is_initialized", lambda: False)():
+            ray.shutdown()
     finally:
         os._exit(130)
 

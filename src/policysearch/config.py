@@ -699,7 +699,7 @@ class TrainConfig:
     algo: str = "lqr"  # algorithm (see `policysearch algos`)
     iterations: int = 10  # iterations to run in total (a resumed run continues up to this)
     seed: int = 0  # seeds sampling noise and every random choice of the algorithm
-    out: Path = Path("runs/reacher2d-lqr")  # run directory
+    out: Path | None = None  # run directory (default: runs/TASK-ALGO, e.g. runs/reacher2d-lqr)
     resume: bool = True  # continue from out/checkpoint when it exists
     sampler: SamplerConfig = SamplerConfig()
     algo_config: Any = None
@@ -713,6 +713,9 @@ class TrainConfig:
             ("seed", 0 <= self.seed <= MAX_SEED, "an integer in [0, 2**63 - 1]"),
         ])
         entry = algos.entry(self.algo)
+        if self.out is None:  # each task and algorithm its own default directory
+            slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{self.task}-{self.algo}").strip("-")
+            object.__setattr__(self, "out", Path("runs") / slug)
         if self.algo_config is None:
             object.__setattr__(self, "algo_config", entry.config_cls())
         elif type(self.algo_config) is not entry.config_cls:

@@ -438,8 +438,12 @@ def _check_finite(state, what: str) -> None:
 
 
 def _read_config(path: Path, purpose: str) -> dict:
-    """A run's config.json as a dict; RunDirError naming the file and what to do otherwise."""
-    hint = "pass --no-resume to start over in the directory, or a new --out"
+    """A run's config.json as a dict; RunDirError naming the file and what to do otherwise
+    (training can start over; evaluating or rendering cannot repair a run)."""
+    hint = ("pass --no-resume to start over in the directory, or a new --out" if purpose == "resume from"
+            else "the run directory is damaged; train the run again (policysearch train --out NEW_DIR)")
+    if path.exists() and not path.is_file():
+        raise rundir.RunDirError(f"cannot {purpose} {path.parent}: its {path.name} is not a regular file; {hint}")
     if not path.is_file():
         raise rundir.RunDirError(f"cannot {purpose} {path.parent}: it has a checkpoint but no {path.name}; {hint}")
     try:
@@ -448,6 +452,12 @@ def _read_config(path: Path, purpose: str) -> dict:
         raise rundir.RunDirError(f"{path} is not valid JSON ({e}); {hint}") from None
     if not isinstance(saved, dict):
         raise rundir.RunDirError(f"{path} holds a JSON {type(saved).__name__}, not a run configuration; {hint}")
+    for key in ("task", "algo"):  # every run writes both; without them the defaults would be read
+        if not isinstance(saved.get(key), str) or not saved[key]:
+            raise rundir.RunDirError(f"{path} has no valid {key!r} (a name; got {saved.get(key)!r}); {hint}")
+    options = saved.get("task_options", [])
+    if not isinstance(options, list) or not all(isinstance(o, str) for o in options):
+        raise rundir.RunDirError(f"{path}: task_options must be a list of KEY=VALUE strings, got {options!r}; {hint}")
     return saved
 
 

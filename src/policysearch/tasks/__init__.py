@@ -604,7 +604,49 @@ def make(name: str, options: Mapping[str, Any] | Iterable[str] = ()) -> Task:
     if missing:
         raise UnknownTaskError(f"task {task_id}: its __init__ does not set {', '.join(missing)} "
                                f"(a task sets {', '.join(_REQUIRED)})")
+    _check_built(task, task_id, config, options)
     return task
+
+
+def _check_built(task, task_id: str, config, options) -> None:
+    """A built MuJoCo task against its first training condition's model: some conditions,
+    every condition's qpos/qvel as long as the model's, a state as wide as `state_labels`.
+    What would fail mid-run (a broadcast error in the sampler) is one line here instead.
+
+    Raises:
+      TaskOptionError: with options (one of them is the likely cause), else UnknownTaskError.
+      ModelError: the model is missing or malformed (`load_model`'s own error).
+    """
+    if not isinstance(task, Task):  # gym:<id>: the environment checks itself
+        return
+
+    def fail(what: str):
+        if options:
+            raise TaskOptionError(f"task {task_id} cannot be built with options {_changed(config)}: {what}")
+        raise UnknownTaskError(f"task {task_id}: {what}")
+
+    def guarded(what: str, f):
+        try:
+            return f()
+        except ModelError:
+            raise
+        except Exception as e:
+            if task_id in _BUILTIN and not options:
+                raise  # a bug of policysearch: keep its traceback
+            fail(f"{what}: {type(e).__name__}: {_one_line(e)}{_user_frame(e, type(task))}")
+
+    if not task.train_conditions:
+        fail("it has no training conditions (train_conditions is empty)")
+    first = task.train_conditions[0]
+    model = guarded("its model could not be made", lambda: task.model(first))
+    for c in tuple(task.train_conditions) + tuple(task.test_conditions):
+        for name, got, size, want in (("qpos", len(c.qpos), "nq", model.nq), ("qvel", len(c.qvel), "nv", model.nv)):
+            if got != want:
+                fail(f"condition {c.name}'s {name} has {got} values; the model's {size} is {want}")
+    x = guarded("its initial state could not be computed", lambda: task.initial_state(first))
+    if getattr(x, "shape", None) != (task.dX,):
+        fail(f"state() gives a state of shape {getattr(x, 'shape', type(x).__name__)}, but state_labels names "
+             f"{task.dX} values (one per state coordinate)")
 
 
 def _user_frame(e: BaseException, cls: type) -> str:

@@ -85,10 +85,13 @@ class TaskOptionError(InputError):
     """A task option that is malformed, unknown, of the wrong type or out of range (a ValueError)."""
 
 
-def check_ranges(config, nonnegative: Sequence[str] = (), positive: Sequence[str] = ()) -> None:
+def check_ranges(config, nonnegative: Sequence[str] = (), positive: Sequence[str] = (),
+                 intervals: Sequence[str] = ()) -> None:
     """Range checks for a task config's `__post_init__`: the named fields must be >= 0 (cost
     weights: a negative one makes the cost unbounded below) or > 0 (e.g. a smoothing constant
-    under a square root). Non-finite values are refused before any task is built.
+    under a square root), and each of `intervals` a pair (low, high) with low < high (e.g. a
+    healthy range: an empty one makes every state unhealthy). Non-finite values are refused
+    before any task is built (an interval's ends may be infinite).
 
     Raises:
       TaskOptionError: naming the option, its value and what is allowed.
@@ -100,6 +103,11 @@ def check_ranges(config, nonnegative: Sequence[str] = (), positive: Sequence[str
                 raise TaskOptionError(f"task option {name}={value!r} is not finite; allowed: finite numbers {allowed}")
             if not ok(value):
                 raise TaskOptionError(f"task option {name}={value!r} is out of range; allowed: {allowed}")
+    for name in intervals:
+        low, high = getattr(config, name)
+        if not low < high:  # also false for a NaN end
+            raise TaskOptionError(f"task option {name}={low!r},{high!r} is not a range; allowed: LOW,HIGH with "
+                                  "LOW < HIGH")
 
 
 class ModelError(InputError):

@@ -78,7 +78,7 @@ class HumanoidRunConfig:
     def __post_init__(self):
         check_ranges(self, nonnegative=("ramp_time", "w_speed", "w_lateral", "w_height", "w_upright", "w_action",
                                         "terrain_height", "flat_start", "init_noise"),
-                     positive=("terrain_scale", "push_duration"))
+                     positive=("terrain_scale", "push_duration"), intervals=("healthy_z",))
 
 
 def terrain(config: HumanoidRunConfig, seed: int, nrow: int, ncol: int) -> np.ndarray:

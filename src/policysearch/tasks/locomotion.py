@@ -103,7 +103,8 @@ class HopperConfig:
     test: int = 2  # test conditions
 
     def __post_init__(self):
-        check_ranges(self, nonnegative=("w_height", "w_upright", "w_action", "init_noise"))
+        check_ranges(self, nonnegative=("w_height", "w_upright", "w_action", "init_noise"),
+                     intervals=("healthy_z", "healthy_angle", "healthy_state"))
 
 
 PUSH_INITS = ("demo", "plan")
@@ -150,7 +151,7 @@ class WalkerConfig:
 
     def __post_init__(self):
         check_ranges(self, nonnegative=("w_speed", "w_height", "w_upright", "w_action", "init_noise"),
-                     positive=("push_duration",))
+                     positive=("push_duration",), intervals=("healthy_z", "healthy_angle", "healthy_state"))
         if self.push_init not in PUSH_INITS:
             raise TaskOptionError(f"task option push_init={self.push_init!r} is not one of {', '.join(PUSH_INITS)}")
         for split in ("train", "test"):
