@@ -44,6 +44,15 @@ def _toml(tmp_path, text: str):
     ({"variants": [{"label": "a", "algo": "ilqg", "iterations": 0}]}, "iterations must be an integer >= 1"),
     ({"variants": [{"label": "a", "algo": "lqr", "tasks": ["peg2d"]}]}, r"tasks must list some of the SPEC's tasks"),
     ({"variants": [{"label": "a", "algo": "lqr", "budget": 21}]}, r"budget must be an integer in \[1, 20\]"),
+    ({"thresholds": 3}, "thresholds must be a table keyed by the SPEC's tasks, got 3"),
+    ({"thresholds": {"reacher2d": {"value": float("nan")}}}, "thresholds.reacher2d must be .* with a finite NUMBER"),
+    ({"thresholds": {"reacher2d": {"value": True}}}, "thresholds.reacher2d must be .* with a finite NUMBER"),
+    ({"thresholds": {"reacher2d": {"value": 1, "below": "yes"}}}, "thresholds.reacher2d must be"),
+    ({"task_options": {"reacher2d": "T=10"}}, r"task_options.reacher2d must be a list of KEY=VALUE strings .*got 'T=10'"),
+    ({"task_options": {"reacher2d": 5}}, r"task_options.reacher2d must be a list of KEY=VALUE strings"),
+    ({"variants": [{"label": "a", "algo": "lqr", "colour": "red"}]}, r"variants\[0\]: unknown key 'colour'; allowed: "),
+    ({"variants": [{"label": "a", "algo": "lqr", "paper": {"peg2d": 80}}]}, "paper.peg2d is not one of the SPEC's tasks"),
+    ({"variants": [{"label": "a", "algo": "lqr", "paper": {"reacher2d": float("inf")}}]}, "paper must be a table"),
 ])
 def test_a_bad_spec_is_refused_in_one_line_before_any_job(change, message):
     with pytest.raises(InputError, match=message) as e:
@@ -174,6 +183,30 @@ def test_an_address_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "_ray", lambda: None)
     with pytest.raises(InputError, match=r"needs Ray\. Ray is not installed; install it with: pip install "):
         bench.sweep(BenchConfig(spec=_toml(tmp_path, "name = 'x'"), address="auto"))
+
+
+def test_sweep_options_are_checked_before_any_job(tmp_path):
+    spec = _toml(tmp_path, 'name = "tiny"\ntasks = ["reacher2d"]\nseeds = [0]\nbudget = 10\n'
+                           '[[variants]]\nlabel = "a"\nalgo = "lqr"\n')
+    with pytest.raises(InputError, match=r"^--serial runs the jobs in this process and --address auto .*give one"):
+        bench.sweep(BenchConfig(spec=spec, serial=True, address="auto"))
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    with pytest.raises(InputError, match=r"^--out .*afile: cannot make the directory"):
+        bench.sweep(BenchConfig(spec=spec, serial=True, out=afile))
+    with pytest.raises(InputError, match=r"^--write .* is a directory; give the page's file"):
+        bench.sweep(BenchConfig(spec=spec, serial=True, out=tmp_path / "runs", write=tmp_path))
+    with pytest.raises(InputError, match=r"^--write .*afile.*: cannot make the directory"):
+        bench.sweep(BenchConfig(spec=spec, serial=True, out=tmp_path / "runs", write=afile / "page.md"))
+    assert not (tmp_path / "runs" / "tiny" / "reacher2d").exists()  # no job ran
+
+
+def test_a_metric_no_job_writes_is_named_after_the_sweep(tmp_path):
+    spec = _toml(tmp_path, 'name = "tiny"\ntasks = ["reacher2d"]\nseeds = [0]\nbudget = 10\nmetric = "nosuch"\n'
+                           '[[variants]]\nlabel = "a"\nalgo = "lqr"\nsettings = { samples = 5 }\n')
+    with pytest.raises(bench.SpecError, match=r"metric='nosuch' is not a column of the jobs' metrics.csv; they "
+                                              r"have: .*\bmetric\b"):
+        bench.sweep(BenchConfig(spec=spec, serial=True, out=tmp_path / "runs"))
 
 
 def test_threshold_and_grid_helpers():

@@ -72,9 +72,15 @@ def test_eval_command_prints_a_table_or_json_and_refuses_what_is_not_a_run(gps_r
     broken.mkdir()
     for name in ("config.json", "checkpoint.npz"):
         (broken / name).write_bytes((gps_run / name).read_bytes()[:100])
+    edited = tmp_path / "edited"  # config.json edited by hand: a task that is not a name
+    edited.mkdir()
+    (edited / "checkpoint.npz").write_bytes((gps_run / "checkpoint.npz").read_bytes())
+    (edited / "config.json").write_text(json.dumps({**json.loads((gps_run / "config.json").read_text()), "task": 5}))
     for args, needle in ((["eval", tmp_path / "nope"], "is not a run directory"),
                          (["eval", tmp_path / "empty"], "is not a run directory"),
                          (["eval", broken], "is not valid JSON"),
+                         (["eval", broken], "train the run again"),  # not train's --no-resume
+                         (["eval", edited], "has no valid 'task' (a name; got 5)"),
                          (["eval"], "eval needs a run directory"),
                          (["eval", gps_run, "--episodes", "0"], "episodes=0 is out of range"),
                          (["eval", gps_run, "--conditions", "val"], "val")):

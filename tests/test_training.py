@@ -138,3 +138,12 @@ def test_a_setting_added_after_the_run_started_resumes_at_its_default(tmp_path):
         train(TrainConfig(iterations=2, seed=0, out=out, algo_config=lqr_flm.Config(dual_iters=20)))
     train(TrainConfig(iterations=2, seed=0, out=out))  # the default behaves as the run did
     assert len(read_metrics(out / "metrics.csv")) == 2
+
+
+def test_the_default_run_directory_names_the_task_and_the_algorithm():
+    from pathlib import Path
+
+    assert TrainConfig().out == Path("runs/reacher2d-lqr")
+    assert TrainConfig(task="pointmass", algo="cem").out == Path("runs/pointmass-cem")
+    assert TrainConfig(task="gym:Hopper-v5", algo="trpo").out == Path("runs/gym-Hopper-v5-trpo")
+    assert TrainConfig(task="pointmass", out=Path("elsewhere")).out == Path("elsewhere")

@@ -123,6 +123,58 @@ def test_bad_task_names_are_one_line_errors(name, error, needles, on_path, tmp_p
     assert issubclass(error, InputError) and issubclass(error, ValueError)  # the CLI: one line, exit code 2
 
 
+BROKEN_AFTER_INIT = """
+import numpy as np
+from point1d import Point1D
+from policysearch.tasks.base import Condition
+
+
+class NoConditions(Point1D):
+    def __init__(self, config=None):
+        super().__init__(config)
+        self.train_conditions = ()
+
+
+class ModelRaises(Point1D):
+    def make_model(self, condition):
+        raise RuntimeError("no model")
+
+
+class LongQpos(Point1D):
+    def __init__(self, config=None):
+        super().__init__(config)
+        self.test_conditions = (Condition("wide", (0.0, 0.0), (0.0,), goal=(1.0,)),)
+
+
+class NarrowState(Point1D):
+    def state(self, phys, condition):
+        return super().state(phys, condition)[:, :1]
+"""
+
+
+@pytest.mark.parametrize("cls, needles", [
+    ("NoConditions", ["it has no training conditions (train_conditions is empty)"]),
+    ("ModelRaises", ["its model could not be made: RuntimeError: no model at ", "broken_after.py:"]),
+    ("LongQpos", ["condition wide's qpos has 2 values; the model's nq is 1"]),
+    ("NarrowState", ["state() gives a state of shape (1,), but state_labels names"]),
+])
+def test_a_task_that_does_not_fit_its_model_is_one_line_when_made(cls, needles, on_path, tmp_path):
+    """What would otherwise fail mid-run (an IndexError or a broadcast error in the sampler)."""
+    (tmp_path / "broken_after.py").write_text(BROKEN_AFTER_INIT)
+    message = one_line_error(tasks.UnknownTaskError, tasks.make, f"{tmp_path / 'broken_after.py'}:{cls}")
+    for needle in needles:
+        assert needle in message, message
+
+
+def test_options_that_leave_a_task_unfit_name_the_options():
+    message = one_line_error(tasks.TaskOptionError, tasks.make, "walker", ["home_qpos=1,2"])
+    assert "with options {'home_qpos': (1.0, 2.0)}: condition train0's qpos has 2 values; the model's nq is 9" in message
+    message = one_line_error(tasks.TaskOptionError, tasks.make, str(EXAMPLE) + ":CartPole", ["train_targets="])
+    assert "it has no training conditions" in message
+    message = one_line_error(tasks.TaskOptionError, tasks.make, "hopper", ["healthy_z=2,1"])
+    assert "healthy_z=2.0,1.0 is not a range; allowed: LOW,HIGH with LOW < HIGH" in message
+
+
 @pytest.mark.parametrize(
     "source,needles",
     [

@@ -592,14 +592,14 @@ def sweep(cfg, console=None) -> list[dict]:
             f.write(time.strftime("%Y-%m-%d %H:%M:%S ") + line + "\n")
 
     results = execute(job_list, cfg.address, cfg.serial, progress)
+    rows = [row for r in results for row in r["rows"]]
+    if rows and not any(spec.metric in row for row in rows):  # (known only once a job has written its columns)
+        raise SpecError(f"{cfg.spec}: metric={spec.metric!r} is not a column of the jobs' metrics.csv; they have: "
+                        f"{', '.join(sorted(set().union(*rows)))}")
     img = out.parent / "img"
     write_text(out, "\n".join(page(spec, results, img, "img")) + "\n")
     console.print(f"wrote {out}")
     failed = [r for r in results if r["status"] != "done"]
     if failed:
         raise RunError(f"{len(failed)} of {len(results)} jobs failed (their errors: {log})")
-    rows = [row for r in results for row in r["rows"]]
-    if rows and not any(spec.metric in row for row in rows):
-        raise SpecError(f"{cfg.spec}: metric={spec.metric!r} is not a column of the jobs' metrics.csv; they have: "
-                        f"{', '.join(sorted(set().union(*rows)))}")
     return results
