@@ -70,12 +70,20 @@ WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
 
+# gps's multiplier step on every task: 0.01, not the paper's 10 (its default). The same reason as
+# the walker's: the network's KL to a controller, in nats per time step, is large against the
+# cost per step, so with nu = 10 the multipliers reach 1-5 within a few iterations and the
+# agreement term holds the controllers at the network (docs/design.md, "gps's multiplier step").
+GPS = {"gps": {"nu": 0.01}}
+
 SPECS = {
     "peg2d": TaskSpec(20, 400, "only GPS inserts on the training and the test slots; RWR found 1 of 4 training slots",
-                      CONTACT),
-    "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT),
-    "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly"),
-    "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)"),
+                      CONTACT, GPS),
+    "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT,
+                      GPS),
+    "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly", {}, GPS),
+    "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)",
+                        {}, GPS),
     # 30 iterations: the network first stands at iterations 9-16; 20 left too few to see it hold
     # (docs/design.md, "Walker": both counts' results are there)
     "walker": TaskSpec(30, 300, "only GPS walked consistently (5 samples per iteration with the GMM prior)",

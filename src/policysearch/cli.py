@@ -75,7 +75,7 @@ def _parse(cls, args: list[str], prog: str):
             return tyro.cli(cls, args=args, prog=prog)
     except SystemExit as e:
         if e.code not in (0, None):
-            _fail(_one_line(err.getvalue()) or "invalid arguments")
+            _fail(_with_flag(_one_line(err.getvalue()), args) or "invalid arguments")
         sys.stdout.write(err.getvalue())
         raise
     except ValueError as e:  # a config's own range check (policysearch.errors.InputError)
@@ -83,7 +83,21 @@ def _parse(cls, args: list[str], prog: str):
 
         if not isinstance(e, InputError):
             raise
-        _fail(str(e))
+        _fail(_with_flag(str(e), args))
+
+
+def _with_flag(message: str, args: list[str]) -> str:
+    """A config check's message ("policy.width=0 is out of range ...", named by the config's own
+    section) with the flag the user typed for it appended, e.g. "(--mdgps.policy.width)"."""
+    field = re.match(r"[\w.-]+(?==)", message)
+    if field is None:
+        return message
+    leaf = field.group(0).rsplit(".", 1)[-1].replace("-", "_")
+    flags = {a.split("=", 1)[0] for a in args if a.startswith("--")}
+    typed = sorted(f for f in flags if f.rsplit(".", 1)[-1].replace("-", "_") == leaf.lstrip("-"))
+    if len(typed) != 1 or typed[0].lstrip("-").replace("-", "_") == field.group(0).replace("-", "_"):
+        return message
+    return f"{message} ({typed[0]})"
 
 
 def _config(cls, args: list[str], prog: str):
