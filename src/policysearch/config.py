@@ -487,7 +487,7 @@ class GPSConfig:
     policy: PolicyConfig = PolicyConfig()
     init_policy_std: float = 1.0  # policy noise before its first fit
     eval_rollouts: int = 1  # rollouts of the policy's mean per condition in `evaluate` (0: none)
-    nu: float = 10.0  # multiplier step: lambda_{i,t} += nu * KL_{i,t} after each iteration (paper: 10)
+    nu: float = 10.0  # multiplier step: lambda_{i,t} += nu * KL_{i,t} after each iteration (paper: 10; the results page uses 0.01 on every task, docs/design.md)
     init_lambda: float = 0.01  # lambda_{i,t} before the first increment (reference code's initial policy weight)
     max_lambda: float = 1e6  # lambda is capped here (a penalty method's multipliers grow without bound)
     # Penalty on the policy's entropy, as a fraction of the KL's curvature: sigma^2 =
