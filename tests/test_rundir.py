@@ -357,12 +357,12 @@ def test_a_run_directory_cannot_make_render_import_code(one_iteration, tmp_path)
         assert not marker.exists()
 
 
-def _interrupt(cmd, wait_for, tmp_path):
+def _interrupt(cmd, wait_for, tmp_path, sig=signal.SIGINT):
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not wait_for() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     return proc.returncode, err
 
@@ -376,6 +376,10 @@ def test_ctrl_c_is_one_line_that_says_what_is_saved(tmp_path):
     code, err = _interrupt(cmd, lambda: (out / "checkpoint.npz").is_file(), tmp_path)
     assert code == 130 and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1 and "are saved in" in err and "rerun the same command" in err, err
+    other = tmp_path / "other"  # a scheduler's stop (SIGTERM): the same line, exit code 143
+    code, err = _interrupt(cmd[:-1] + [str(other)], lambda: (other / "checkpoint.npz").is_file(), tmp_path,
+                           signal.SIGTERM)
+    assert code == 143 and "Traceback" not in err and "are saved in" in err, err
     r = cli("train", "--iterations", "2", "--out", out)
     assert r.returncode == 0, r.stderr[-2000:]
 

@@ -354,7 +354,7 @@ COMMANDS = {"train": _train, "eval": _eval, "render": _render, "bench": _bench, 
 
 
 def _on_interrupt(signum, frame) -> None:
-    """Ctrl-C: one line saying what is saved, and exit code 130 at once.
+    """Ctrl-C (or SIGTERM): one line saying what is saved, and exit code 128 + the signal at once.
 
     Exiting at once is safe at any moment: every file of a run directory is replaced
     atomically, the checkpoint after the metrics row, and the lock goes with the process. (A
@@ -375,12 +375,13 @@ def _on_interrupt(signum, frame) -> None:
         if ray is not None and getattr(ray, "is_initialized", lambda: False)():
             ray.shutdown()
     finally:
-        os._exit(130)
+        os._exit(128 + signum)  # 130 for Ctrl-C, 143 for SIGTERM (a job scheduler's stop)
 
 
 def main(argv: list[str] | None = None) -> None:
     if argv is None:  # the command line itself (not a call from Python code, which keeps its own handler)
         signal.signal(signal.SIGINT, _on_interrupt)
+        signal.signal(signal.SIGTERM, _on_interrupt)  # the same line saying what is saved
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)
