@@ -49,7 +49,8 @@ def test_dimensions_and_underactuation(task):
 
 def test_v1_trains_on_v0_s_targets_and_their_mirror_images(task):
     """octopus-v1's eight training targets are v0's four and those mirrored across the arm's axis;
-    both versions test on the same four targets, each between training targets in y."""
+    both versions test on the same four targets, each within the x-range of the training targets
+    on its side of the arm's axis."""
     v0 = tasks.make("octopus-v0")
     goals, old = [c.goal for c in task.train_conditions], [c.goal for c in v0.train_conditions]
     assert len(old) == 4 and goals[:4] == old and goals[4:] == [(x, -y) for x, y in old]
@@ -206,7 +207,8 @@ def test_bad_config_is_a_clear_error():
 @pytest.mark.slow
 def test_lqr_with_gmm_prior_reaches_every_training_target(task, tmp_path):
     """Acceptance (issue 3): final distance below 10% of the initial one on every training target
-    (LQR with the GMM prior, 5 samples per condition; measured: reached by iteration 5 - 6)."""
+    (LQR with the GMM prior, 5 samples per condition; measured on v0's four: reached by iteration
+    5 - 6; octopus-v1's eight pass too)."""
     from policysearch.run import TrainConfig, read_metrics, train
 
     out = tmp_path / "octopus"

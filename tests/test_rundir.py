@@ -528,4 +528,28 @@ def test_an_interrupt_during_the_checkpoint_waits_for_the_count():
         assert seen == ["deferred", 4, 4]
     finally:
         signal.signal(signal.SIGINT, old)
-        run_module._ACTIVE.update(saved=0, deferring=False, pending=False)
+        run_module._ACTIVE.update(saved=0, deferring=False, pending=0)
+
+
+def test_a_deferred_sigterm_comes_back_as_sigterm():
+    """A scheduler's stop deferred during the checkpoint write is raised again as itself (the
+    command then exits 143, not Ctrl-C's 130)."""
+    from policysearch import run as run_module
+
+    seen = []
+
+    def handler(signum, frame):
+        if run_module.defer_interrupt(signum):
+            seen.append("deferred")
+            return
+        seen.append(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with run_module._interrupts_deferred():
+            signal.raise_signal(signal.SIGTERM)
+        assert seen == ["deferred", signal.SIGTERM]
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        run_module._ACTIVE.update(saved=0, deferring=False, pending=0)

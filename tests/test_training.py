@@ -147,3 +147,16 @@ def test_the_default_run_directory_names_the_task_and_the_algorithm():
     assert TrainConfig(task="pointmass", algo="cem").out == Path("runs/pointmass-cem")
     assert TrainConfig(task="gym:Hopper-v5", algo="trpo").out == Path("runs/gym-Hopper-v5-trpo")
     assert TrainConfig(task="pointmass", out=Path("elsewhere")).out == Path("elsewhere")
+    assert TrainConfig(task="./my_task.py:Arm").out == Path("runs/my_task.py-Arm-lqr")  # not a hidden directory
+
+
+def test_a_run_of_an_older_task_version_says_how_to_resume_it(tmp_path):
+    from policysearch.run import ConfigMismatchError
+
+    out = tmp_path / "old"
+    train(TrainConfig(task="peg2d-v0", task_options=("T=10",), iterations=1, out=out))
+    with pytest.raises(ConfigMismatchError, match=r"holds a run of peg2d-v0, and --task peg2d is now peg2d-v1; "
+                                                  r"pass --task peg2d-v0 to resume it"):
+        train(TrainConfig(task="peg2d", task_options=("T=10",), iterations=2, out=out))
+    train(TrainConfig(task="peg2d-v0", task_options=("T=10",), iterations=2, out=out))
+    assert len(read_metrics(out / "metrics.csv")) == 2

@@ -143,7 +143,12 @@ class ModelRaises(Point1D):
 class LongQpos(Point1D):
     def __init__(self, config=None):
         super().__init__(config)
-        self.test_conditions = (Condition("wide", (0.0, 0.0), (0.0,), goal=(1.0,)),)
+        self.train_conditions = (Condition("wide", (0.0, 0.0), (0.0,), goal=(1.0,)),) + self.train_conditions[1:]
+
+
+class OwnReset(LongQpos):  # a reset of its own may take the pose from elsewhere: not checked
+    def reset(self, model, data, condition):
+        super().reset(model, data, Condition(condition.name, (0.0,), (0.0,), goal=condition.goal))
 
 
 class NarrowState(Point1D):
@@ -164,6 +169,12 @@ def test_a_task_that_does_not_fit_its_model_is_one_line_when_made(cls, needles, 
     message = one_line_error(tasks.UnknownTaskError, tasks.make, f"{tmp_path / 'broken_after.py'}:{cls}")
     for needle in needles:
         assert needle in message, message
+
+
+def test_a_task_with_its_own_reset_is_not_held_to_the_condition_s_qpos(on_path, tmp_path):
+    (tmp_path / "broken_after.py").write_text(BROKEN_AFTER_INIT)
+    task = tasks.make(f"{tmp_path / 'broken_after.py'}:OwnReset")
+    assert task.initial_state(task.train_conditions[0]).shape == (task.dX,)
 
 
 def test_options_that_leave_a_task_unfit_name_the_options():

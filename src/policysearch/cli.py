@@ -361,7 +361,7 @@ def _on_interrupt(signum, frame) -> None:
     KeyboardInterrupt could land in a callback that swallows it, such as JAX's garbage
     collection hook, and the run would go on.)"""
     run = sys.modules.get("policysearch.run")  # None while importing
-    if run is not None and getattr(run, "defer_interrupt", lambda: False)():
+    if run is not None and getattr(run, "defer_interrupt", lambda signum: False)(signum):
         return  # a checkpoint is being written; the interrupt comes back when it is done
     try:
         describe = getattr(run, "interrupt_message", None)
@@ -373,7 +373,11 @@ def _on_interrupt(signum, frame) -> None:
         stream.flush()
         ray = sys.modules.get("ray")  # a sweep's local Ray instance: its daemons outlive os._exit
         if ray is not None and getattr(ray, "is_initialized", lambda: False)():
-            ray.shutdown()
+            import threading  # shutdown may wait on workers: at most a few seconds, then exit anyway
+
+            stopper = threading.Thread(target=ray.shutdown, daemon=True)
+            stopper.start()
+            stopper.join(timeout=5.0)
     finally:
         os._exit(128 + signum)  # 130 for Ctrl-C, 143 for SIGTERM (a job scheduler's stop)
 

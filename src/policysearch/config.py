@@ -714,7 +714,7 @@ class TrainConfig:
         ])
         entry = algos.entry(self.algo)
         if self.out is None:  # each task and algorithm its own default directory
-            slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{self.task}-{self.algo}").strip("-")
+            slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{self.task}-{self.algo}").strip("-.")  # not hidden
             object.__setattr__(self, "out", Path("runs") / slug)
         if self.algo_config is None:
             object.__setattr__(self, "algo_config", entry.config_cls())

@@ -174,7 +174,7 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C during a run; the message says what is saved."""
 
 
-_ACTIVE: dict = {"out": None, "saved": 0, "deferring": False, "pending": False}
+_ACTIVE: dict = {"out": None, "saved": 0, "deferring": False, "pending": 0}
 """The run in progress in this process (its directory and the iterations in its checkpoint),
 for `interrupt_message`; whether an interruption must wait (`defer_interrupt`)."""
 
@@ -209,21 +209,22 @@ def _interrupts_deferred():
     (SIGINT) when the block ends. Python runs signal handlers in the main thread between
     bytecodes, whichever thread the signal reached, so this holds where masking the signal in
     one thread does not (JAX and the sampler run threads of their own)."""
-    _ACTIVE.update(deferring=True, pending=False)
+    _ACTIVE.update(deferring=True, pending=0)
     try:
         yield
     finally:
         pending = _ACTIVE["pending"]
-        _ACTIVE.update(deferring=False, pending=False)
+        _ACTIVE.update(deferring=False, pending=0)
         if pending:
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(pending)  # the signal that was deferred (SIGINT or SIGTERM)
 
 
-def defer_interrupt() -> bool:
-    """For a SIGINT handler: True (and the interrupt is remembered) while a checkpoint and the
-    count that reports it are being written together; the handler then returns at once."""
+def defer_interrupt(signum: int = signal.SIGINT) -> bool:
+    """For a SIGINT or SIGTERM handler: True (and the signal is remembered) while a checkpoint
+    and the count that reports it are being written together; the handler then returns at
+    once, and the signal is raised again when the write is done."""
     if _ACTIVE["deferring"]:
-        _ACTIVE["pending"] = True
+        _ACTIVE["pending"] = signum
         return True
     return False
 
@@ -288,6 +289,10 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
         defaults = {section: resolved_config(dataclasses.replace(cfg, algo_config=None), task)[section]}
         diff = _differences(saved, resolved, defaults=defaults)
         if diff:
+            was, now = str(saved.get("task", "")), str(resolved.get("task", ""))
+            if was != now and was.rsplit("-v", 1)[0] == now.rsplit("-v", 1)[0]:  # a newer version of its task
+                raise ConfigMismatchError(f"{out} holds a run of {was}, and --task {cfg.task} is now {now}; pass "
+                                          f"--task {was} to resume it (or a new --out to start one on {now})")
             raise ConfigMismatchError(
                 f"{out} holds a run with a different configuration ({'; '.join(diff)}); pass a new --out or "
                 "--no-resume to start over in it"

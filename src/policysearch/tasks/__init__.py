@@ -609,9 +609,11 @@ def make(name: str, options: Mapping[str, Any] | Iterable[str] = ()) -> Task:
 
 
 def _check_built(task, task_id: str, config, options) -> None:
-    """A built MuJoCo task against its first training condition's model: some conditions,
-    every condition's qpos/qvel as long as the model's, a state as wide as `state_labels`.
-    What would fail mid-run (a broadcast error in the sampler) is one line here instead.
+    """A built MuJoCo task against its first training condition and that condition's model:
+    some conditions, its qpos/qvel as long as the model's (where the task keeps the default
+    `reset`, which copies them), a state as wide as `state_labels`. What would fail mid-run
+    (a broadcast error in the sampler) is one line here instead. Only the first model is
+    built (others may differ: `make_model` may give each condition its own).
 
     Raises:
       TaskOptionError: with options (one of them is the likely cause), else UnknownTaskError.
@@ -622,7 +624,8 @@ def _check_built(task, task_id: str, config, options) -> None:
 
     def fail(what: str):
         if options:
-            raise TaskOptionError(f"task {task_id} cannot be built with options {_changed(config)}: {what}")
+            given = _changed(config) or (dict(options) if isinstance(options, Mapping) else list(options))
+            raise TaskOptionError(f"task {task_id} cannot be built with options {given}: {what}")
         raise UnknownTaskError(f"task {task_id}: {what}")
 
     def guarded(what: str, f):
@@ -639,10 +642,11 @@ def _check_built(task, task_id: str, config, options) -> None:
         fail("it has no training conditions (train_conditions is empty)")
     first = task.train_conditions[0]
     model = guarded("its model could not be made", lambda: task.model(first))
-    for c in tuple(task.train_conditions) + tuple(task.test_conditions):
-        for name, got, size, want in (("qpos", len(c.qpos), "nq", model.nq), ("qvel", len(c.qvel), "nv", model.nv)):
+    if type(task).reset is Task.reset:
+        for name, size, want in (("qpos", "nq", model.nq), ("qvel", "nv", model.nv)):
+            got = guarded(f"condition {first.name}'s {name}", lambda: len(getattr(first, name)))
             if got != want:
-                fail(f"condition {c.name}'s {name} has {got} values; the model's {size} is {want}")
+                fail(f"condition {first.name}'s {name} has {got} values; the model's {size} is {want}")
     x = guarded("its initial state could not be computed", lambda: task.initial_state(first))
     if getattr(x, "shape", None) != (task.dX,):
         fail(f"state() gives a state of shape {getattr(x, 'shape', type(x).__name__)}, but state_labels names "

@@ -108,8 +108,9 @@ class OctopusConfig:
 
 # Targets (x, y) in metres; the arm's base is at the origin and it starts straight along +x.
 # Initial tip distances about 0.5 - 1.0. v0 trains on four; v1 on those four and their mirror
-# images across the arm's axis (the arm and its start are symmetric about it), so that every
-# test target lies between training targets (docs/design.md, "Octopus: the test targets").
+# images across the arm's axis (the arm and its start are symmetric about it), so that training
+# targets surround the test targets on both sides of the axis (three of the four lie inside the
+# training targets' hull, test1 0.06 below it; docs/design.md, "Octopus: the test targets").
 TRAIN_TARGETS_V0 = ((0.70, 0.45), (0.55, -0.55), (0.30, 0.65), (0.80, -0.45))
 TRAIN_TARGETS = TRAIN_TARGETS_V0 + tuple((x, -y) for x, y in TRAIN_TARGETS_V0)
 TEST_TARGETS = ((0.65, 0.50), (0.45, -0.65), (0.45, 0.55), (0.75, -0.40))
@@ -285,8 +286,8 @@ class Octopus(Task):
 class OctopusV0(Octopus):
     """octopus-v0, kept so that its runs resume and evaluate: four training targets (v1's first
     four), the same four test targets. Its networks (`mdgps`) met the training target but not
-    the test one: a test target outside the training ones was reached no better than the
-    nearest training target's trajectory would (docs/design.md)."""
+    the test one: it replayed the nearest training target's path (its worst test target, 0.07
+    from a training one, ended about where that one's path ends; docs/design.md)."""
 
     version = 0
     train_targets = TRAIN_TARGETS_V0
