@@ -87,6 +87,8 @@ def test_a_variant_may_run_on_some_tasks_to_its_own_budget(tmp_path):
     results = [{"key": j.key, "status": "done", "rows": [{"samples": "8", "metric": "0.5"}]} for j in jobs]
     page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))
     assert page.count("| few |") == 1 and page.count("| all |") == 2
+    assert ("3 jobs (2 task(s) x 2 variant(s) x 1 seed(s), some variants on some of the tasks only), 20 samples "
+            "per job (but few 8);") in page
     # a job not run yet (a page made from the finished ones) is listed as such, not as failed
     results[-1] = {"key": jobs[-1].key, "status": "not run", "rows": [], "error": None}
     page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))

@@ -488,10 +488,14 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
 
     by_key = {tuple(r["key"]): r for r in results}
     img_dir.mkdir(parents=True, exist_ok=True)
+    grid = f"{len(spec.tasks)} task(s) x {len(spec.variants)} variant(s) x {len(spec.seeds)} seed(s)"
+    count = sum(len(spec.seeds) for t in spec.tasks for v in spec.variants if v.tasks is None or t in v.tasks)
+    if count != len(spec.tasks) * len(spec.variants) * len(spec.seeds):
+        grid = f"{count} jobs ({grid}, some variants on some of the tasks only)"
+    own = [f"{v.label} {v.budget:,}" for v in spec.variants if v.budget is not None]
     lines = [f"# Sweep `{spec.name}`", "",
-             f"{len(spec.tasks)} task(s) x {len(spec.variants)} variant(s) x {len(spec.seeds)} seed(s), "
-             f"{spec.budget:,} {spec.x} per job; `{spec.metric}` against {spec.x}, median and interquartile "
-             "range over seeds.", ""]
+             f"{grid}, {spec.budget:,} {spec.x} per job" + (f" (but {', '.join(own)})" if own else "")
+             + f"; `{spec.metric}` against {spec.x}, median and interquartile range over seeds.", ""]
     for task in spec.tasks:
         th = spec.thresholds.get(task)
         fig, ax = plt.subplots(figsize=(6, 3.6))
