@@ -45,8 +45,9 @@ def test_one_controller_shared_by_every_condition(task):
                          gains=1.0, init_var=0.5)
     M = len(task.train_conditions)
     copies = LinearGaussianPolicy(jax.tree.map(lambda a: jnp.stack([a] * M), c))
-    a = LockstepSampler().sample(task, LinearGaussianPolicy.shared(c, M), task.train_conditions, 3, jax.random.PRNGKey(2))
-    b = LockstepSampler().sample(task, copies, task.train_conditions, 3, jax.random.PRNGKey(2))
+    conds, key = task.train_conditions, jax.random.PRNGKey(2)
+    a = LockstepSampler().sample(task, LinearGaussianPolicy.shared(c, M), conds, 3, key)
+    b = LockstepSampler().sample(task, copies, conds, 3, key)
     np.testing.assert_array_equal(a.X, b.X)
     assert not np.allclose(a.X[0], a.X[1])  # the conditions' own starts
     with pytest.raises(ValueError, match=r"shared takes one controller, K \[T, dU, dX\]; got K of shape \(2, "):

@@ -94,7 +94,7 @@ def _with_flag(message: str, args: list[str]) -> str:
         return message
     leaf = field.group(0).rsplit(".", 1)[-1].replace("-", "_")
     flags = {a.split("=", 1)[0] for a in args if a.startswith("--")}
-    typed = sorted(f for f in flags if f.rsplit(".", 1)[-1].replace("-", "_") == leaf.lstrip("-"))
+    typed = sorted(f for f in flags if f.rsplit(".", 1)[-1].replace("-", "_") == leaf)
     if len(typed) != 1 or typed[0].lstrip("-").replace("-", "_") == field.group(0).replace("-", "_"):
         return message
     return f"{message} ({typed[0]})"

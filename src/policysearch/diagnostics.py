@@ -38,7 +38,8 @@ def check_demo(task, X: np.ndarray, U: np.ndarray, K: np.ndarray, starts: int = 
         v = np.asarray(home.qvel, float) + state_std * rng.normal(size=model.nv)
         conds.append(Condition(f"check{i}", tuple(q.tolist()), tuple(v.tolist())))
     ctrl = tracking_controller(X, U, K, action_std)
-    traj = LockstepSampler().sample(task, LinearGaussianPolicy.shared(ctrl, starts), conds, samples, jax.random.PRNGKey(seed))
+    policy = LinearGaussianPolicy.shared(ctrl, starts)
+    traj = LockstepSampler().sample(task, policy, conds, samples, jax.random.PRNGKey(seed))
     Xs = traj.X.reshape(-1, task.T, task.dX)
     fell, dist = task.fell(Xs), Xs[:, -1, 0] - Xs[:, 0, 0]
     return {

@@ -205,10 +205,11 @@ def _progress_logged(console: Console):
 
 @contextlib.contextmanager
 def _interrupts_deferred():
-    """Inside the block an interrupt handler that asks `defer_interrupt` waits; it is re-raised
-    (SIGINT) when the block ends. Python runs signal handlers in the main thread between
-    bytecodes, whichever thread the signal reached, so this holds where masking the signal in
-    one thread does not (JAX and the sampler run threads of their own)."""
+    """Inside the block an interrupt handler that asks `defer_interrupt` waits; the deferred
+    signal (SIGINT or SIGTERM) is raised again when the block ends. Python runs signal
+    handlers in the main thread between bytecodes, whichever thread the signal reached, so
+    this holds where masking the signal in one thread does not (JAX and the sampler run
+    threads of their own)."""
     _ACTIVE.update(deferring=True, pending=0)
     try:
         yield

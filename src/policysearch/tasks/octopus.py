@@ -31,8 +31,8 @@ target (px - gx, py - gy) and its velocity (vx, vy). The policy observes the
 whole state. Actions u [dU = 16]: muscle commands, the left (counterclockwise-
 bending) and right muscle of compartment 0, then of compartment 1, ...
 Conditions differ in the target: eight training targets (four and their mirror
-images across the arm's axis; v0 has the four only) and four test targets between
-them. The arm starts straight along +x, at rest.
+images across the arm's axis; v0 has the four only) and four test targets among
+them, on both sides of the axis. The arm starts straight along +x, at rest.
 
 Cost: the reference code's end-effector cost, a small action penalty plus the
 l1/l2 distance penalty on the tip's offset, ten times heavier at the last step.
