@@ -162,17 +162,18 @@ def claims(spec, results) -> list[str]:
                              f"{len(best)} seeds; per seed {', '.join(f'{b:.2f}' for b in best)}); "
                              f"{paper_m:g} m reached after: {_fmt_hit(hit)} ({len(reached)} of {len(hits)} seeds)",
                              "reported"))
-    if "peg2d" in spec.tasks:
+    peg2d = next((t for t in spec.tasks if t.rsplit("-v", 1)[0] == "peg2d"), None)  # peg2d-v1: its jobs ran there
+    if peg2d is not None:
         found = []
         for v in baselines:
-            runs = _done(results, "peg2d", v.label)
+            runs = _done(results, peg2d, v.label)
             if runs:
                 found.append((v.label, [slots(r, "train") for r in runs], [slots(r, "test") for r in runs]))
         if found:
             both = [label for label, tr, te in found if any(a >= 3 and b >= 3 for a, b in zip(tr, te))]
             rwr = [max(tr) for label, tr, te in found if label.startswith("rwr")]
             rwr_note = f"; RWR's most training slots in any seed: {max(rwr)} (paper: 1)" if rwr else ""
-            rows.append(("peg2d: only GPS finds both the training and the test slots; RWR eventually inserted into "
+            rows.append((f"{peg2d}: only GPS finds both the training and the test slots; RWR eventually inserted into "
                          "one of the four training slots",
                          "; ".join(f"{label}: training slots {', '.join(map(str, tr))}, test slots "
                                    f"{', '.join(map(str, te))}" for label, tr, te in found)

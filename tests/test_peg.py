@@ -46,7 +46,7 @@ def qpos_with_tip_at(task, cond, offset):
 
 
 def test_registry_and_dimensions(task):
-    newest = {"peg2d": 1, "peg3d": 0}[task.name]
+    newest = {"peg2d": 2, "peg3d": 0}[task.name]
     assert tasks.resolve(task.name) == f"{task.name}-v{newest}" == task.id
     d = task.describe()
     dX, dO, dU, T, dt = DIMS[task.name]
@@ -103,8 +103,11 @@ def test_peg2d_v0_keeps_its_slots_for_old_runs():
     assert old.id == "peg2d-v0" and old.train_conditions[0].qpos != new.train_conditions[0].qpos
 
 
-def test_peg2d_starts_left_of_every_slot_above_the_table():
-    task = tasks.make("peg2d")
+@pytest.mark.parametrize("name, above, ramp", [("peg2d", 0.03, 0.5), ("peg2d-v2", 0.03, 0.5), ("peg2d-v1", 0.1, 2.0)])
+def test_peg2d_starts_left_of_every_slot_above_the_table(name, above, ramp):
+    """v2 starts the tip 0.03 above the table and ramps the distance penalty as sqrt(t); v1 (kept
+    for its runs and paper 3's Figures 1 and 2) 0.1 above, with the quadratic ramp."""
+    task = tasks.make(name)
     model = task.model(task.train_conditions[0])
     data = mujoco.MjData(model)
     data.qpos[:] = task.train_conditions[0].qpos
@@ -112,7 +115,11 @@ def test_peg2d_starts_left_of_every_slot_above_the_table():
     tip = data.site("peg_tip").xpos
     xs = [c.goal[0] for c in task.train_conditions + task.test_conditions]
     assert tip[0] < min(xs) - 0.1  # clear of the leftmost slot's opening and chamfer
-    assert tip[2] > task.train_conditions[0].goal[2] + 0.3  # above the table's top
+    assert tip[2] - (task.train_conditions[0].goal[2] + 0.3) == pytest.approx(above, abs=1e-9)  # above the table's top
+    assert task.config.ramp == ramp and tasks.default_config(name).ramp == ramp
+    w = np.asarray(task.distance_weight(np.arange(task.T)))
+    assert w[task.T // 4 - 1] == pytest.approx(0.25 ** ramp)  # ((t+1)/T)**ramp
+    assert [c.goal for c in task.train_conditions] == [c.goal for c in tasks.make("peg2d-v1").train_conditions]
 
 
 def test_slot_opening_by_ray_casting(task):
@@ -137,7 +144,8 @@ def test_start_holds_the_peg_upright_above_every_slot(task):
         P = len(task.axes)
         tip, top = x[task.points_idx[:P]], x[task.points_idx[P:]]
         np.testing.assert_allclose(top - tip, np.eye(P)[-1] * peg.PEG_LENGTH, atol=1e-9)
-        assert tip[-1] > 0.3 + 0.1 - 1e-9  # 0.1 clear of the slot's top (depth 0.3), to rounding
+        clear = 0.03 if task.name == "peg2d" else 0.1  # peg2d-v2 starts just above the table
+        assert tip[-1] > 0.3 + clear - 1e-9  # clear of the slot's top (depth 0.3), to rounding
         model, data = data_at(task, cond, cond.qpos)
         assert data.ncon == 0
 
@@ -280,3 +288,21 @@ def test_lqr_inserts_the_peg_in_peg2d_on_all_training_slots(tmp_path):
     dist = [float(last[f"cond{m}/metric"]) for m in range(4)]
     assert max(dist) < peg.INSERTED_BELOW, last
     assert float(last["extra/inserted"]) >= 0.9, last
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mdgps_network_holds_3_of_4_training_and_test_slots_in_peg2d(tmp_path, seed):
+    """Issue 9's peg2d target, on the results page's setting (the contact setting of the C-step):
+    the network alone inserts on at least 3 of the 4 training and of the 4 test slots in each of
+    the last 5 of 20 iterations (400 samples). Measured on peg2d-v2, seeds 0-8: every one."""
+    from policysearch.config import MDGPSConfig, TrajConfig
+
+    out = tmp_path / f"mdgps{seed}"
+    contact = MDGPSConfig(traj=TrajConfig(kl_step=2.0, min_step_mult=0.5, max_step_mult=1.0))
+    train(TrainConfig(task="peg2d", algo="mdgps", iterations=20, seed=seed, out=out, algo_config=contact))
+    rows = read_metrics(out / "metrics.csv")
+    assert int(rows[-1]["samples"]) == 400
+    for split in ("train", "test"):
+        held = [sum(float(r[f"policy/{split}{m}"]) < peg.INSERTED_BELOW for m in range(4)) for r in rows[-5:]]
+        assert min(held) >= 3, (split, held)

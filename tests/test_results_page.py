@@ -160,11 +160,11 @@ def test_figure1_claims_are_judged_from_the_sweep():
     from policysearch import bench
 
     spec = bench.load_spec(figure1.SPEC)
-    good = {(t, "lqr-gmm-5"): [(20, 0.5), (60, 0.05), (2000, 0.01)] for t in ("peg2d", "peg3d", "octopus-v0")}
+    good = {(t, "lqr-gmm-5"): [(20, 0.5), (60, 0.05), (2000, 0.01)] for t in ("peg2d-v1", "peg3d", "octopus-v0")}
     good[("swimmer", "lqr-gmm-5")] = [(20, 0.1), (200, 0.9)]
     good[("peg3d", "ilqg")] = [(0, 0.2), (0, 0.09)]
     lines = "\n".join(figure1.claims(spec, _fig1_results(spec, good)))
-    assert "| peg2d: lqr-gmm-5 (the GMM prior) reaches the threshold with the fewest samples | lqr-gmm-5: 60;" in lines
+    assert "| peg2d-v1: lqr-gmm-5 (the GMM prior) reaches the threshold with the fewest samples | lqr-gmm-5: 60;" in lines
     assert lines.count("| holds |") == 6  # 4 tasks, no baseline inserts in 3D, lqr beats ilqg on peg3d
     # a baseline that inserts once in 3D, and an iLQG plan better than lqr, turn two verdicts
     bad = {**good, ("peg3d", "cem-20"): [(100, 0.5), (400, 0.08), (2000, 0.3)], ("peg3d", "ilqg"): [(0, 0.001)]}
@@ -205,7 +205,7 @@ def test_figure2_claims_are_judged_from_the_sweep():
     results_ = []
     for task, label, rows in (
             [("swimmer", lab, _fig2_rows(pts)) for lab, pts in swim.items()]
-            + [("peg2d", lab, _fig2_rows([(80, 0.3), (160, 0.2)], sl)) for lab, sl in peg.items()]
+            + [("peg2d-v1", lab, _fig2_rows([(80, 0.3), (160, 0.2)], sl)) for lab, sl in peg.items()]
             + [("walker", "cem-net-20", _fig2_rows([(40, 1.0), (80, 2.0)], fell=0.5))]):
         results_ += [{"key": (task, label, s), "status": "done", "rows": rows} for s in spec.seeds]
     lines = "\n".join(figure2.claims(spec, results_))
@@ -222,7 +222,7 @@ def test_figure2_claims_are_judged_from_the_sweep():
         assert verdict in "\n".join(figure2.claims(spec, with_gps))
     # a baseline that finds 3 of 4 training and test slots, and one that stands, turn the verdicts
     found = ([IN, IN, IN, OUT], [IN, IN, IN, OUT])
-    results_ += [{"key": ("peg2d", "cem-net-100", s), "status": "done",
+    results_ += [{"key": ("peg2d-v1", "cem-net-100", s), "status": "done",
                   "rows": _fig2_rows([(400, 0.3), (800, 0.1)], [miss, found])} for s in spec.seeds]
     results_ += [{"key": ("walker", "rwr-net-100", s), "status": "done",
                   "rows": _fig2_rows([(200, 1.0)], fell=0.1)} for s in spec.seeds]

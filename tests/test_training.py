@@ -155,7 +155,7 @@ def test_a_run_of_an_older_task_version_says_how_to_resume_it(tmp_path):
 
     out = tmp_path / "old"
     train(TrainConfig(task="peg2d-v0", task_options=("T=10",), iterations=1, out=out))
-    with pytest.raises(ConfigMismatchError, match=r"holds a run of peg2d-v0, and --task peg2d is now peg2d-v1; "
+    with pytest.raises(ConfigMismatchError, match=r"holds a run of peg2d-v0, and --task peg2d is now peg2d-v2; "
                                                   r"pass --task peg2d-v0 to resume it"):
         train(TrainConfig(task="peg2d", task_options=("T=10",), iterations=2, out=out))
     train(TrainConfig(task="peg2d-v0", task_options=("T=10",), iterations=2, out=out))

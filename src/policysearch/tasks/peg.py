@@ -7,8 +7,8 @@ table whose edges around it are chamfered by 0.04; only the peg collides, and
 only with the slot. peg2d: a planar 3-link arm, a flat table at the same height in
 every condition, the slot somewhere along it within 0.2 of the centre of the slot
 region (training slots at -0.2, -0.1, 0.1, 0.2, test slots at -0.15, -0.05, 0.05,
-0.15); the peg starts upright 0.1 above the table, 0.15 left of the leftmost
-slot, so that one sweep along the surface finds every slot (paper 3's
+0.15); the peg starts upright 0.03 above the table (v1: 0.1), 0.15 left of the
+leftmost slot, so that one sweep along the surface finds every slot (paper 3's
 Figure 2: "the end effector follows the surface to find the slot"). peg3d: the
 same chain on a yaw joint (4 joints), a square hole within 0.1 of the centre,
 the peg starting above the centre. A condition is a slot position: the slot body
@@ -40,8 +40,8 @@ the top's height offset is weighted by wp_top_height, 0 by default),
 
     l(x, u, t) = wu |u|^2 + wp w_t (1/2 l2 |d|^2 + l1 sqrt(alpha + |d|^2)),
 
-with the reference code's ramp w_t = ((t+1)/T)^ramp (quadratic by default), times
-wp_final at the last step.
+with the reference code's ramp w_t = ((t+1)/T)^ramp (quadratic by default; peg2d-v2:
+the square root), times wp_final at the last step.
 
 Metric: the minimum over time of the distance between the peg's tip and the slot
 bottom (the peg is 0.5 long: above 0.5 it was never inserted); extra metric
@@ -179,8 +179,9 @@ class _PegTask(Task):
 @dataclasses.dataclass(frozen=True)
 class PegConfig:
     """Settings of peg2d and peg3d (Levine & Abbeel 2014, sec. 5). The l1/l2 weights are the
-    reference code's end-effector cost's (as reacher2d's); its quadratic ramp keeps the
-    controller from rushing the peg onto the table, and the top's height is left free
+    reference code's end-effector cost's (as reacher2d's); its quadratic ramp (peg3d, peg2d-v0
+    and v1; peg2d-v2 takes the square root, RAMP_2D) leaves the early steps almost free, and
+    the top's height is left free
     (wp_top_height = 0): pulling it down too makes a peg tilted on the table beside the
     slot a local optimum of the cost."""
 
@@ -190,7 +191,7 @@ class PegConfig:
     wp: float = 1.0  # distance penalty weight
     wp_final: float = 10.0  # multiplier of the distance penalty at the last step
     wp_top_height: float = 0.0  # weight of the top's height offset (its horizontal offset has weight 1)
-    ramp: float = 2.0  # the distance penalty grows as ((t+1)/T)**ramp (reference code: RAMP_QUADRATIC)
+    ramp: float = 2.0  # the distance penalty grows as ((t+1)/T)**ramp (reference code: RAMP_QUADRATIC; peg2d-v2: 0.5)
     l1: float = 0.1  # weight of the sqrt (l1-like) part of the distance penalty
     l2: float = 10.0  # weight of the squared part
     alpha: float = 1e-5  # smoothing of the sqrt
@@ -200,26 +201,47 @@ class PegConfig:
 
 
 SLOT_CENTER_2D = np.array([0.55, 0.0, -0.75])  # centre of the slot region (slot bottom), peg2d.xml
-START_HEIGHT_2D = 0.4  # the tip starts this far above the slot bottoms (0.1 above the table)
+START_HEIGHT_2D = 0.33  # the tip starts this far above the slot bottoms (0.03 above the table; v1: 0.4)
 START_OFFSET_2D = -0.35  # ... and this far along the table from the centre of the slot region
+RAMP_2D = 0.5  # peg2d's distance ramp ((t+1)/T)**0.5 (v1 and peg3d: the reference code's 2)
 
 
 class Peg2D(_PegTask):
+    """peg2d-v2: the slots along a flat table, the tip starting 0.03 above it, left of every slot,
+    and a distance penalty that ramps as the square root of time (PegConfig.ramp = 0.5). Both
+    make the controllers bring the peg down onto the table early and slide it along the surface,
+    so that the network's one strategy for every slot is to follow the surface into whichever
+    slot it meets (docs/design.md, "peg2d-v2")."""
+
     name = "peg2d"
-    version = 1  # 1: a flat table, slots along it, the start above its left part (0: slots on a circle)
+    version = 2  # 2: v1 with a lower start and a square-root ramp; 1: a flat table, slots along it (0: slots on a circle)
     camera = "side"
     xml = "peg2d_flat.xml"
     axes = (0, 2)
     nj = 3
     slot_radius = 0.2  # the slots lie within this distance of SLOT_CENTER_2D
+    start_height = START_HEIGHT_2D
 
-    def __init__(self, config: PegConfig = PegConfig()):
+    def __init__(self, config: PegConfig = PegConfig(ramp=RAMP_2D)):
         def slots(*xs):  # slot bottoms along the table, xs from the centre of the slot region
             return SLOT_CENTER_2D + np.array([[x, 0.0, 0.0] for x in xs])
 
-        tip0 = SLOT_CENTER_2D[[0, 2]] + [START_OFFSET_2D, START_HEIGHT_2D]
+        tip0 = SLOT_CENTER_2D[[0, 2]] + [START_OFFSET_2D, self.start_height]
         q0 = planar_ik(tip0 + [0.0, PEG_LENGTH], -np.pi / 2)
         self._setup(config, slots(-0.2, -0.1, 0.1, 0.2), slots(-0.15, -0.05, 0.05, 0.15), q0)
+
+
+class Peg2DV1(Peg2D):
+    """peg2d-v1, kept so that its runs resume and evaluate, and for paper 3's Figures 1 and 2
+    (their jobs ran there): v2's table and slots, the tip starting 0.1 above the table, and the
+    reference code's quadratic ramp. Its networks found every slot but did not hold them: they
+    flew over the first slot in some iterations and not in others (docs/design.md)."""
+
+    version = 1
+    start_height = 0.4
+
+    def __init__(self, config: PegConfig = PegConfig()):
+        super().__init__(config)
 
 
 class Peg2DCircle(Peg2D):
