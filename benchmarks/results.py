@@ -5,7 +5,8 @@ paper 1's trpo (Gymnasium at 1M steps, the wall time beside
 sb3-contrib from `make compare`, vine against single path with GIFs of the gaits).
 
 Each job is an ordinary `policysearch train` run (through `policysearch.run.train`) into its
-own directory under --runs, so the sweep is resumable: a finished job is skipped (its
+own directory under --runs (RUNS/TASK-vN-ALGO-sSEED: a new task version starts its own), so
+the sweep is resumable: a finished job is skipped (its
 checkpoint is at the iteration count), a killed one resumes. Then, per task,
 
 - a figure docs/img/results-<task>.png: the network alone (no controller) on the training
@@ -95,7 +96,11 @@ COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
 
 
 def run_dir(runs: Path, task: str, algo: str, seed: int) -> Path:
-    return runs / f"{task}-{algo}-s{seed}"
+    """RUNS/TASK-vN-ALGO-sSEED: named by the task's version, so that a new version of a task
+    starts its own runs beside the old version's."""
+    from policysearch import tasks
+
+    return runs / f"{tasks.resolve(task)}-{algo}-s{seed}"
 
 
 def _replaced(config, dotted: dict):

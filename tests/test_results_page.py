@@ -96,6 +96,7 @@ def test_a_run_made_with_other_settings_is_refused_not_reused(tmp_path):
     from policysearch.run import TrainConfig, train
 
     out = results.run_dir(tmp_path, "pointmass", "mdgps", 0)
+    assert out.name == "pointmass-v0-mdgps-s0"  # named by the task's version: a new version starts its own runs
     other = MDGPSConfig(sample="controllers", policy=PolicyConfig(steps=20))  # not what the page would run
     train(TrainConfig(task="pointmass", algo="mdgps", iterations=1, seed=0, out=out, algo_config=other),
           console=Console(quiet=True))
