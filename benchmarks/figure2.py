@@ -163,23 +163,33 @@ def claims(spec, results) -> list[str]:
                              f"{paper_m:g} m reached after: {_fmt_hit(hit)} ({len(reached)} of {len(hits)} seeds)",
                              "reported"))
     peg2d = next((t for t in spec.tasks if t.rsplit("-v", 1)[0] == "peg2d"), None)  # peg2d-v1: its jobs ran there
-    if peg2d is not None:
-        found = []
-        for v in baselines:
-            runs = _done(results, peg2d, v.label)
-            if runs:
-                found.append((v.label, [slots(r, "train") for r in runs], [slots(r, "test") for r in runs]))
-        if found:
-            both = [label for label, tr, te in found if any(a >= 3 and b >= 3 for a, b in zip(tr, te))]
-            rwr = [max(tr) for label, tr, te in found if label.startswith("rwr")]
-            rwr_note = f"; RWR's most training slots in any seed: {max(rwr)} (paper: 1)" if rwr else ""
-            rows.append((f"{peg2d}: only GPS finds both the training and the test slots; RWR eventually inserted into "
-                         "one of the four training slots",
-                         "; ".join(f"{label}: training slots {', '.join(map(str, tr))}, test slots "
-                                   f"{', '.join(map(str, te))}" for label, tr, te in found)
-                         + " (the most inserted in any one iteration, per seed)",
-                         ("holds (no baseline finds 3 of 4 of both)" if not both
-                          else f"does not hold ({', '.join(both)})") + rwr_note))
+
+    def peg_slots(variants):
+        out = []
+        for v in variants:
+            if runs := _done(results, peg2d, v.label):
+                out.append((v.label, [slots(r, "train") for r in runs], [slots(r, "test") for r in runs]))
+        return out
+
+    if peg2d is not None and (found := peg_slots(baselines)):
+        both = [label for label, tr, te in found if any(a >= 3 and b >= 3 for a, b in zip(tr, te))]
+        rwr = [max(tr) for label, tr, te in found if label.startswith("rwr")]
+        rwr_note = f"; RWR's most training slots in any seed: {max(rwr)} (paper: 1)" if rwr else ""
+        guided = peg_slots([v for v in spec.variants if v.algo in ("gps", "mdgps")])
+        finds = [label for label, tr, te in guided if all(a >= 3 and b >= 3 for a, b in zip(tr, te))]
+        if both:
+            verdict = f"does not hold ({', '.join(both)})"
+        elif not guided:
+            verdict = "the baselines' half holds (no baseline finds 3 of 4 of both); GPS's own jobs of this sweep are not finished"
+        elif finds:
+            verdict = f"holds ({', '.join(finds)} find 3 of 4 of both in every seed; no baseline in any)"
+        else:
+            verdict = "does not hold: no baseline finds 3 of 4 of both, and neither does GPS in every seed"
+        rows.append((f"{peg2d}: only GPS finds both the training and the test slots; RWR eventually inserted into "
+                     "one of the four training slots",
+                     "; ".join(f"{label}: training slots {', '.join(map(str, tr))}, test slots "
+                               f"{', '.join(map(str, te))}" for label, tr, te in found + guided)
+                     + " (the most inserted in any one iteration, per seed)", verdict + rwr_note))
     if "walker" in spec.tasks:
         found = _walker_falls(results, baselines)
         if found:

@@ -213,7 +213,17 @@ def test_figure2_claims_are_judged_from_the_sweep():
     assert ("cem-net-100: best 2.20 m within 3,000 samples (median of 3 seeds; per seed 2.20, 2.20, 2.20); "
             "2.1 m reached after: 2,800 (3 of 3 seeds)") in lines
     assert "rwr-net-100: best 0.40 m within 4,000 samples" in lines and "0.5 m reached after: never (0 of 3" in lines
-    assert "rwr-net-20: training slots 1, 1, 1, test slots 0, 0, 0" in lines and "| holds (no baseline" in lines
+    assert "rwr-net-20: training slots 1, 1, 1, test slots 0, 0, 0" in lines
+    assert "| the baselines' half holds (no baseline finds 3 of 4 of both); GPS's own jobs" in lines
+    # GPS's half: a guided variant that finds 3 of 4 of both in every seed, or one that does not
+    three = ([IN, IN, IN, OUT], [IN, OUT, IN, IN])
+    for gps_slots, verdict in ((three, "| holds (mdgps-5-contact find 3 of 4 of both in every seed; no baseline in any)"),
+                               (([IN, OUT, IN, OUT], [IN] * 4), "| does not hold: no baseline finds 3 of 4 of both, "
+                                                                "and neither does GPS in every seed")):
+        with_gps = results_ + [{"key": ("peg2d-v1", "mdgps-5-contact", s), "status": "done",
+                                "rows": _fig2_rows([(20, 0.3), (40, 0.05)], [miss, gps_slots])} for s in spec.seeds]
+        claim = "\n".join(figure2.claims(spec, with_gps))
+        assert verdict in claim and "mdgps-5-contact: training slots" in claim, claim
     assert "RWR's most training slots in any seed: 1 (paper: 1)" in lines
     assert "cem-net-20: 50% of the network's rollouts fell" in lines
     assert "the baselines' half holds (every one falls in more than 20%); GPS's own walker jobs" in lines
