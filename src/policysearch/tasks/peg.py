@@ -26,7 +26,7 @@ code's end-effector points and point velocities), read from framepos and
 framelinvel sensors. peg2d: nj = 3, dX = 14; peg3d: nj = 4, dX = 20. Actions are
 the joint torques (dU = nj) in units of the motors' gears, which are chosen so
 that d qdd / d u (Task.accel_gain) is about the identity at the start (peg2d-v1
-keeps v0's gears; its folded start gives the shoulder 1.46): unit
+and v2 keep v0's gears; their folded starts give the shoulder 1.46-1.47): unit
 actions, and the LQR's initial noise (init_var 1) moves the peg by centimetres.
 T = 100 steps of dt = 0.05 s (5 s); the arm is gravity-compensated.
 

@@ -1,4 +1,4 @@
-<!-- peg2d-v1: peg2d.xml (v0) with a table 1.6 wide instead of 0.8, so that the slot
+<!-- peg2d-v1 and v2: peg2d.xml (v0) with a table 1.6 wide instead of 0.8, so that the slot
      can lie anywhere along it and the peg still starts above the table.
      peg2d: a planar three-link arm (side view, the x-z plane) whose last link is a
      peg of length 0.5, above a slot in a table. Three hinge joints about -y driven
