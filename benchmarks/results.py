@@ -87,7 +87,10 @@ SPECS = {
                       CONTACT, {"gps": GPS["gps"] | DEFAULT_STEP}),
     "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT,
                       GPS),
-    "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly", {}, GPS),
+    # gps on the octopus: the fit's last half of Adam iterates averaged, as on the walker (docs/design.md,
+    # "Octopus: the test targets"): the worst test ratio over seeds 0-5 0.106 against 0.168
+    "octopus": TaskSpec(15, 600, "GPS reaches the target with every degree of freedom controlled directly", {},
+                        {"gps": GPS["gps"] | {"policy.average": 0.5}}),
     "swimmer": TaskSpec(20, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at 4000)",
                         {}, GPS),
     # 30 iterations: the network first stands at iterations 9-16; 20 left too few to see it hold
