@@ -24,7 +24,7 @@ from rich.console import Console
 from _page import emit, replace_section
 from figure1 import sweep_results
 
-from policysearch import bench
+from policysearch import bench, tasks
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure2.toml"
@@ -162,7 +162,7 @@ def claims(spec, results) -> list[str]:
                              f"{len(best)} seeds; per seed {', '.join(f'{b:.2f}' for b in best)}); "
                              f"{paper_m:g} m reached after: {_fmt_hit(hit)} ({len(reached)} of {len(hits)} seeds)",
                              "reported"))
-    peg2d = next((t for t in spec.tasks if t.rsplit("-v", 1)[0] == "peg2d"), None)  # peg2d-v1: its jobs ran there
+    peg2d = next((t for t in spec.tasks if tasks.unversioned(t) == "peg2d"), None)  # peg2d-v1: its jobs ran there
 
     def peg_slots(variants):
         out = []

@@ -291,7 +291,7 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
         diff = _differences(saved, resolved, defaults=defaults)
         if diff:
             was, now = str(saved.get("task", "")), str(resolved.get("task", ""))
-            if was != now and was.rsplit("-v", 1)[0] == now.rsplit("-v", 1)[0]:  # a newer version of its task
+            if was != now and tasks.unversioned(was) == tasks.unversioned(now):  # a newer version of its task
                 raise ConfigMismatchError(f"{out} holds a run of {was}, and --task {cfg.task} is now {now}; pass "
                                           f"--task {was} to resume it (or a new --out to start one on {now})")
             raise ConfigMismatchError(

@@ -147,6 +147,12 @@ def names() -> list[str]:
     return sorted(_targets())
 
 
+def unversioned(task_id: str) -> str:
+    """The name of a task id without its version: "peg2d-v1" -> "peg2d" (the part before the
+    last "-v"; a string without one is returned as it is)."""
+    return task_id.rsplit("-v", 1)[0]
+
+
 def resolve(name: str) -> str:
     """The stable form of a task name, which a run's config.json stores and a resume compares.
 
@@ -170,7 +176,7 @@ def resolve(name: str) -> str:
         return name
     if ":" in name:
         return _reference(name, check_module=True)
-    versions = sorted((k for k in targets if k.rsplit("-v", 1)[0] == name), key=lambda k: int(k.rsplit("-v", 1)[1]))
+    versions = sorted((k for k in targets if unversioned(k) == name), key=lambda k: int(k.rsplit("-v", 1)[1]))
     if not versions:
         raise UnknownTaskError(
             f"unknown task {name!r}; valid tasks: {', '.join(names())}, or module:Class, path/to/file.py:Class, "
@@ -678,4 +684,4 @@ def _changed(config) -> dict:
 __all__ = ["ENTRY_POINT_GROUP", "Condition", "ModelError", "Physics", "Task", "TaskOptionError", "UnknownTaskError",
            "check_ranges", "config_class", "configure", "default_config", "imports_code", "l1_l2", "load_model",
            "load_spec", "make", "names",
-           "options", "register", "resolve"]
+           "options", "register", "resolve", "unversioned"]
