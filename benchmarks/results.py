@@ -39,7 +39,6 @@ from rich.console import Console
 from _page import emit
 
 import policysearch  # noqa: F401  (float64, thread defaults)
-from policysearch.config import TrajConfig
 from policysearch.errors import InputError
 from policysearch.run import TrainConfig, read_metrics, train
 from policysearch.sampler import LockstepSampler
@@ -78,13 +77,11 @@ WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "pol
 # agreement term holds the controllers at the network (docs/design.md, "gps's multiplier step").
 GPS = {"gps": {"nu": 0.01}}
 
-# gps on peg2d-v2 keeps the default C-step (the contact setting's values put back): it holds more
-# slots there with it than with the contact setting (docs/design.md, "peg2d-v2").
-DEFAULT_STEP = {f"traj.{k}": getattr(TrajConfig(), k) for k in CONTACT}
-
 SPECS = {
     "peg2d": TaskSpec(20, 400, "only GPS inserts on the training and the test slots; RWR found 1 of 4 training slots",
-                      CONTACT, {"gps": GPS["gps"] | DEFAULT_STEP}),
+                      # the contact setting for mdgps only: gps on peg2d-v2 holds more slots with the
+                      # default C-step (docs/design.md, "peg2d-v2")
+                      {}, {"gps": GPS["gps"], "mdgps": {f"traj.{k}": v for k, v in CONTACT.items()}}),
     "peg3d": TaskSpec(20, 800, "GPS inserts on training and test slots; it beats iLQG with the known model", CONTACT,
                       GPS),
     # gps on the octopus: the fit's last half of Adam iterates averaged, as on the walker (docs/design.md,
