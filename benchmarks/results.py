@@ -73,6 +73,13 @@ CONTACT = {"kl_step": 2.0, "min_step_mult": 0.5, "max_step_mult": 1.0}
 # is 1-20 nats per time step here against a cost of about 0.05 per step, so nu = 10 would make the
 # agreement term dwarf the cost after one iteration (docs/design.md, "Walker").
 WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
+# The walker's cost at 1.5 m/s instead of 1 (walker-fast; docs/design.md, "The walker's distance"):
+# the demonstration was made for 1 m/s and walks 0.95 m/s, so at 1 m/s it is already the cost's
+# optimum and nothing is left to improve; at 1.5 m/s the cost asks for more than the demonstration
+# gives, as in paper 3, whose demonstration came from elsewhere. The C-step's KL step is kept at
+# least half of 0.2 nats per time step: with the default floor (0.01 of it) it shrank to the
+# floor within 10 iterations while the fitted models still predicted an improvement.
+WALKER_FAST_TRAJ = WALKER_TRAJ | {"min_step_mult": 0.5}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
 
@@ -81,6 +88,11 @@ WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "pol
 # cost per step, so with nu = 10 the multipliers reach 1-5 within a few iterations and the
 # agreement term holds the controllers at the network (docs/design.md, "gps's multiplier step").
 GPS = {"gps": {"nu": 0.01}}
+
+WALKER_PAPER = "only GPS walked consistently (5 samples per iteration with the GMM prior)"
+WALKER_MDGPS = ("Measured apart (docs/design.md, \"`mdgps` with the walker setting\"): with this setting, seeds 0-2 "
+                "and 13 iterations, every controller rollout fell from iteration 2 on and every network rollout at "
+                "every iteration; the runs were stopped there.")
 
 SPECS = {
     "peg2d": TaskSpec(20, 400, "only GPS inserts on the training and the test slots; RWR found 1 of 4 training slots",
@@ -105,12 +117,15 @@ SPECS = {
                             options=("T=200", "start=wave"), target_of="swimmer"),
     # 30 iterations: the network first stands at iterations 9-16; 20 left too few to see it hold
     # (docs/design.md, "Walker": both counts' results are there)
-    "walker": TaskSpec(30, 300, "only GPS walked consistently (5 samples per iteration with the GMM prior)",
-                       WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},
-                                    "gps-known": WALKER_NET | {"nu": 0.01}},  # gps-known: push recovery, its table
-                       not_run="Measured apart (docs/design.md, \"`mdgps` with the walker setting\"): with this "
-                               "setting, seeds 0-2 and 13 iterations, every controller rollout fell from iteration 2 "
-                               "on and every network rollout at every iteration; the runs were stopped there."),
+    "walker": TaskSpec(30, 300, WALKER_PAPER, WALKER_TRAJ,
+                       {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},
+                        "gps-known": WALKER_NET | {"nu": 0.01}},  # gps-known: push recovery, its table
+                       not_run=WALKER_MDGPS),
+    # the walker whose cost asks for 1.5 m/s, more than its demonstration's 0.95 m/s (see WALKER_FAST_TRAJ)
+    "walker-fast": TaskSpec(30, 300, WALKER_PAPER, WALKER_FAST_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}},
+                            task="walker", options=("v_target=1.5",), target_of="walker",
+                            not_run="It was not run in this setting: with the walker's own setting it fell on every "
+                                    "rollout (the walker section above)."),
 }
 ALGOS = ("gps", "mdgps")
 COLOURS = {"gps": "tab:blue", "mdgps": "tab:orange"}
@@ -152,21 +167,28 @@ def _replaced(config, dotted: dict):
 
 def algo_config(task: str, algo: str):
     """The algorithm's config for the task: its defaults with the task's C-step settings (on
-    an algorithm that has them) and the task's settings for that algorithm."""
+    an algorithm that has them: the guided ones in their `traj`, lqr as its own fields) and
+    the task's settings for that algorithm."""
     from policysearch import algos
 
     config = algos.entry(algo).config_cls()
     spec = SPECS.get(task)
     if spec is None:
         return config
-    if spec.traj and any(f.name == "traj" for f in dataclasses.fields(config)):
+    names = {f.name for f in dataclasses.fields(config)}
+    if spec.traj and "traj" in names:
         config = _replaced(config, {f"traj.{k}": v for k, v in spec.traj.items()})
+    elif spec.traj and set(spec.traj) <= names:  # lqr: the C-step is the whole algorithm
+        config = _replaced(config, spec.traj)
     return _replaced(config, spec.algos.get(algo, {}))
 
 
 def settings_flags(spec: TaskSpec, algo: str) -> str:
     """The task's settings for algo as `policysearch train` flags."""
-    dotted = {**{f"traj.{k}": v for k, v in spec.traj.items()}, **spec.algos.get(algo, {})}
+    from policysearch import algos
+
+    nested = any(f.name == "traj" for f in dataclasses.fields(algos.entry(algo).config_cls()))
+    dotted = {**{("traj." if nested else "") + k: v for k, v in spec.traj.items()}, **spec.algos.get(algo, {})}
     return " ".join(f"--{algo}.{k.replace('_', '-')} {v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool)
                     else f"--{algo}.{k.replace('_', '-')} {v}" for k, v in dotted.items())
 
@@ -259,6 +281,48 @@ def target_lines(task: str, runs_rows: list[list[dict]], spec: TaskSpec) -> list
     return lines
 
 
+def walker_reference(key: str, lqr_rows: list[list[dict]]) -> str:
+    """What the walker's cost asks of its demonstration, and lqr's distances beside it."""
+    task = make_task(key)
+    seconds = task.T * task.dt
+    demo = demo_distance("walker", "train")
+    flags = settings_flags(SPECS[key], "lqr")
+    text = (f"The cost tracks {task.config.v_target:g} m/s; the demonstration (made for 1 m/s) walks {demo:.2f} m in "
+            f"{seconds:g} s on the training conditions ({demo / seconds:.2f} m/s, from rest).")
+    if task.config.v_target <= 1.0:
+        text += (" So it is close to the cost's optimum already, and the cost leaves little distance to gain "
+                 "(docs/design.md, \"The distance line and the task's cost\").")
+    else:
+        text += (" The cost asks for more than the demonstration gives, as in paper 3, whose demonstration came "
+                 "from elsewhere (docs/design.md, \"The walker's distance\").")
+    if lqr_rows:
+        per_seed = ", ".join(f"{float(rows[0]['metric']):.2f} -> {float(rows[-1]['metric']):.2f}" for rows in lqr_rows)
+        text += (f" `lqr` (`{flags}`), its noisy rollouts' distance from iteration 1 to {len(lqr_rows[0])}: "
+                 f"{per_seed} m.")
+    return text
+
+
+def lqr_walker_lines(runs_rows: list[list[dict]]) -> list[tuple[str, list[float], bool]]:
+    """(what, per-seed values, met) for lqr on the walker (issue: its controllers must keep at
+    most 10% falls at every iteration while their distance grows), on its noisy rollouts, as
+    lqr trains: the largest share fallen at any iteration, and the mean distance of the
+    standing rollouts over the last 5 iterations against iteration 1's (the demonstration's own
+    controller). "Grows" is more than 2% (0.1 m of 4.75): iteration to iteration the distance
+    moves by about 1% with the controller unchanged."""
+    import math
+
+    fell = [max(float(r["extra/fell"]) for r in rows) for rows in runs_rows]
+    grown = []
+    for rows in runs_rows:
+        last = [float(r["metric"]) for r in rows[-5:]]
+        first = float(rows[0]["metric"])
+        grown.append(statistics.fmean(last) / first if all(math.isfinite(v) for v in last + [first]) else 0.0)
+    return [("controllers' noisy rollouts: largest share that fell at any iteration: <= 0.1", fell,
+             all(v <= 0.1 for v in fell)),
+            ("controllers' noisy rollouts: distance of the standing ones, mean of the last 5 iterations / "
+             "iteration 1's (the demonstration's controller): > 1.02", grown, all(g > 1.02 for g in grown))]
+
+
 @functools.lru_cache(maxsize=None)
 def demo_distance(task_name: str, split: str) -> float:
     """The mean distance over the split's conditions of the task's demonstration, its stabilized
@@ -290,7 +354,7 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     def status(task: str) -> str:
         if task not in task_met:
             return "not run"
-        good = [a for a, ok in task_met[task].items() if ok]
+        good = [a for a, ok in task_met[task].items() if ok and a in ALGOS]  # the networks (lqr is no GPS)
         return f"**holds** ({', '.join(good)}: every target line met)" if good else "does not hold yet (targets missed)"
 
     def wave_status() -> str:
@@ -323,7 +387,8 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
          "swimmer and swimmer-10s target lines above; CEM and RWR on the network: \"Paper 3, Figure 2\" below",
          f"5 s from rest: {status('swimmer')}; 10 s from a travelling wave: {wave_status()}"),
         ("Walker: only GPS learns walking policies that succeed consistently (5 samples per iteration, GMM prior)",
-         "walker target lines above", status("walker")),
+         "walker and walker-fast target lines above",
+         f"cost at 1 m/s: {status('walker')}; at 1.5 m/s (walker-fast): {status('walker-fast')}"),
     ]
     out = ["## Paper 3, section 5.2, claim by claim", "", "| claim | measured here | status |", "|---|---|---|"]
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
@@ -337,7 +402,7 @@ def worst_of(what: str, values: list[float]) -> float:
 
 
 CLAIM_TASKS = {"Insertion": ("peg2d", "peg3d"), "Octopus": ("octopus",), "Swimmer": ("swimmer", "swimmer-10s"),
-               "Walker": ("walker",)}  # a claim row's first word -> the tasks it is judged on
+               "Walker": ("walker", "walker-fast")}  # a claim row's first word -> the tasks it is judged on
 
 
 def page_targets(text: str) -> list[tuple[str, str, str, bool]]:
@@ -349,7 +414,7 @@ def page_targets(text: str) -> list[tuple[str, str, str, bool]]:
             task = head if line.startswith("## ") and head in SPECS else None
         elif task and line.startswith("| "):
             cells = [c.strip() for c in line.strip("|").split("|")]
-            if len(cells) == 6 and cells[0] in ALGOS and cells[5] in ("**met**", "missed"):
+            if len(cells) == 6 and cells[0] in ALGOS + ("lqr",) and cells[5] in ("**met**", "missed"):
                 out.append((task, cells[0], cells[1], cells[5] == "**met**"))
     return out
 
@@ -654,9 +719,10 @@ def main(argv=None) -> None:
             if task in ("peg2d", "peg3d"):
                 lines += [_test_gif(task, results, args, img.parent), ""]
         lines += ["| algorithm | target | per seed | median | worst | met |", "|---|---|---|---:|---:|---|"]
-        # paper 3: on the swimmer, the network swims as far as the linear-Gaussian controllers of lqr
+        # paper 3: on the swimmer, the network swims as far as the linear-Gaussian controllers of lqr;
+        # on the walker, lqr itself must improve on the demonstration without falling
         lqr_rows = [run_job(args.runs, task, "lqr", s, iterations, console) for s in args.seeds] \
-            if base == "swimmer" else []
+            if base in ("swimmer", "walker") else []
         for algo, runs_rows in results.items():
             judged = target_lines(task, runs_rows, spec)
             if lqr_rows and task == "swimmer":  # the claims table's rows: the task's own setting
@@ -666,11 +732,18 @@ def main(argv=None) -> None:
                 worst = worst_of(what, values)
                 lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
                              f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
+        if base == "walker":
+            for what, values, met in lqr_walker_lines(lqr_rows):
+                lines.append(f"| lqr | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
+                             f"{statistics.median(values):.3g} | {worst_of(what, values):.3g} | "
+                             f"{'**met**' if met else 'missed'} |")
         lines.append("")
         if base == "swimmer":
             lines += [swimmer_reference(task) + " " + swimmer_speeds(results, lqr_rows, made.T * made.dt), ""]
-        if base == "walker" and results:
+        if task == "walker" and results:
             lines += [walker_old_measure(results), ""]
+        if base == "walker":
+            lines += [walker_reference(task, lqr_rows), ""]
         sections[task] = lines[section_start:]
     if into is not None:
         update_page(into, sections, swim, console)
@@ -700,7 +773,8 @@ def main(argv=None) -> None:
         lines += trpo_part(args, console)
     lines[4:4] = [f"{count} The figures come from the code as it is; a missed line is a missed target, not a "
                   "rounding. The swimmer's target is met only in another setting (swimmer-10s: 10 s from a "
-                  "travelling wave, not 5 s from rest); its two sections count as one target.", ""]
+                  "travelling wave, not 5 s from rest), and the walker's distance only in another (walker-fast: the "
+                  "cost at 1.5 m/s, not 1); each task's two sections count as one target.", ""]
     emit(lines, args.write, console)
 
 

@@ -145,6 +145,56 @@ def test_the_10_s_swimmer_counts_toward_the_swimmers_target_once():
     assert results.tally(rows[:1] + rows[2:])[0].endswith("0 of 2 targets by at least one of the algorithms.**")
 
 
+def test_lqr_on_the_walker_must_keep_its_falls_under_a_tenth_while_its_distance_grows():
+    """lqr's two walker lines, on its noisy rollouts: the largest share fallen at any iteration
+    (<= 0.1), and the mean distance of its last 5 iterations over iteration 1's (> 1.02);
+    an iteration where every rollout fell (nan) is no growth."""
+    def rows(distances, fell):
+        return [{"metric": str(d), "extra/fell": str(f)} for d, f in zip(distances, fell)]
+
+    growing = rows([4.75, 4.8, 4.9, 4.95, 5.0, 5.0, 5.05], [0.0, 0.1, 0.0, 0.0, 0.0, 0.1, 0.0])
+    flat = rows([4.75, 4.76, 4.77, 4.76, 4.77, 4.75, 4.77], [0.0] * 7)
+    falling = rows([4.75, 4.8, 4.9, 4.95, 5.0, 5.0, 5.05], [0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+    lost = rows([4.75, 4.8, 4.9, 4.95, 5.0, 5.0, float("nan")], [0.0] * 6 + [1.0])
+    (fell_what, fell, fell_met), (grow_what, grown, grown_met) = results.lqr_walker_lines([growing, flat])
+    assert fell == [0.1, 0.0] and fell_met and "<= 0.1" in fell_what
+    assert grown == [pytest.approx(4.98 / 4.75), pytest.approx(4.764 / 4.75)] and not grown_met  # flat: not grown
+    assert results.worst_of(grow_what, grown) == grown[1] and results.worst_of(fell_what, fell) == 0.1
+    (_, fell, fell_met), (_, grown, grown_met) = results.lqr_walker_lines([growing, falling])
+    assert fell == [0.1, 0.2] and not fell_met and grown_met
+    (_, fell, _), (_, grown, grown_met) = results.lqr_walker_lines([lost])
+    assert fell == [1.0] and grown == [0.0] and not grown_met
+
+
+def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_target():
+    """walker-fast is the walker with its cost at 1.5 m/s, in run directories of its own; lqr
+    gets the task's C-step settings as its own flags; its lines count toward the walker's
+    targets (one target per line, met when either section meets it), lqr's lines included."""
+    spec = results.SPECS["walker-fast"]
+    assert results.make_task("walker-fast").config.v_target == 1.5 and results.make_task("walker").config.v_target == 1.0
+    assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v0-fast-gps-s0"
+    lqr = results.algo_config("walker-fast", "lqr")
+    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult) == (0.2, 0.5, 1.0)
+    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1 --lqr.min-step-mult 0.5"
+    plain = results.algo_config("walker", "lqr")
+    assert (plain.kl_step, plain.min_step_mult, plain.max_step_mult) == (0.2, 0.01, 1.0)
+    gps = results.algo_config("walker-fast", "gps")
+    assert (gps.traj.min_step_mult, gps.policy.width, gps.nu) == (0.5, 256, 0.01)
+    far = "last iteration: distance / the demonstration's: > 1"
+    falls = "controllers' noisy rollouts: largest share that fell at any iteration: <= 0.1"
+    page = "\n".join(["## walker (30 iterations)", "", "| a | b | c | d | e | f |",
+                      f"| gps | {far} | 0.98 | 0.98 | 0.98 | missed |", f"| lqr | {falls} | 0 | 0 | 0 | **met** |",
+                      "## walker-fast (30 iterations)", "", f"| gps | {far} | 1.04 | 1.04 | 1.04 | **met** |",
+                      f"| lqr | {falls} | 0.2 | 0.2 | 0.2 | missed |"])
+    rows = results.page_targets(page)
+    assert [(t, a, m) for t, a, _, m in rows] == [("walker", "gps", False), ("walker", "lqr", True),
+                                                  ("walker-fast", "gps", True), ("walker-fast", "lqr", False)]
+    count, task_met = results.tally(rows)
+    assert count == "**Targets met: 2 of 4 lines; 2 of 2 targets by at least one of the algorithms.**"
+    claims = "\n".join(results.claims_table(task_met, {}))
+    assert "cost at 1 m/s: does not hold yet" in claims and "at 1.5 m/s (walker-fast): **holds** (gps:" in claims
+
+
 def test_the_swimmer_reference_gait_swims_forward_and_standing_still_does_not():
     """The page's scale for the swimmer: a travelling wave swims (a lag of -pi/4 forward, +pi/4
     the other way), a zero-frequency gait does not move, and the sweep is deterministic."""
@@ -366,7 +416,8 @@ def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
     text = page.read_text()
     assert "old text" not in text and "## walker (20 iterations)" in text and "untouched" in text
     assert "**Targets met: 3 of 5 lines; 3 of 3 targets by at least one of the algorithms.** Rest." in text
-    assert "| walker target lines above | **holds** (gps: every target line met) |" in text
+    assert ("| walker and walker-fast target lines above | cost at 1 m/s: **holds** (gps: every target line met); "
+            "at 1.5 m/s (walker-fast): not run |") in text
     assert "| x | kept as it was |" in text
     assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
 
