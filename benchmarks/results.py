@@ -73,13 +73,11 @@ CONTACT = {"kl_step": 2.0, "min_step_mult": 0.5, "max_step_mult": 1.0}
 # is 1-20 nats per time step here against a cost of about 0.05 per step, so nu = 10 would make the
 # agreement term dwarf the cost after one iteration (docs/design.md, "Walker").
 WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
-# The walker's cost at 1.5 m/s instead of 1 (walker-fast; docs/design.md, "The walker's distance"):
-# the demonstration was made for 1 m/s and walks 0.95 m/s, so at 1 m/s it is already the cost's
-# optimum and nothing is left to improve; at 1.5 m/s the cost asks for more than the demonstration
-# gives, as in paper 3, whose demonstration came from elsewhere. The C-step's KL step is kept at
-# least half of 0.2 nats per time step: with the default floor (0.01 of it) it shrank to the
-# floor within 10 iterations while the fitted models still predicted an improvement.
-WALKER_FAST_TRAJ = WALKER_TRAJ | {"min_step_mult": 0.5}
+# The walker's cost at 1.2 m/s instead of 1 (walker-fast; docs/design.md, "The walker's distance"):
+# the demonstration was made for 1 m/s and walks 0.95 m/s, so at 1 m/s it is already close to the
+# cost's optimum and nothing is left to improve; at 1.2 m/s the cost asks for more than the
+# demonstration gives, as in paper 3, whose demonstration came from elsewhere.
+WALKER_FAST = "v_target=1.2"
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
 
@@ -121,9 +119,9 @@ SPECS = {
                        {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},
                         "gps-known": WALKER_NET | {"nu": 0.01}},  # gps-known: push recovery, its table
                        not_run=WALKER_MDGPS),
-    # the walker whose cost asks for 1.5 m/s, more than its demonstration's 0.95 m/s (see WALKER_FAST_TRAJ)
-    "walker-fast": TaskSpec(30, 300, WALKER_PAPER, WALKER_FAST_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}},
-                            task="walker", options=("v_target=1.5",), target_of="walker",
+    # the walker whose cost asks for 1.2 m/s, more than its demonstration's 0.95 m/s (see WALKER_FAST)
+    "walker-fast": TaskSpec(30, 300, WALKER_PAPER, WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}},
+                            task="walker", options=(WALKER_FAST,), target_of="walker",
                             not_run="It was not run in this setting: with the walker's own setting it fell on every "
                                     "rollout (the walker section above)."),
 }
@@ -388,7 +386,8 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
          f"5 s from rest: {status('swimmer')}; 10 s from a travelling wave: {wave_status()}"),
         ("Walker: only GPS learns walking policies that succeed consistently (5 samples per iteration, GMM prior)",
          "walker and walker-fast target lines above",
-         f"cost at 1 m/s: {status('walker')}; at 1.5 m/s (walker-fast): {status('walker-fast')}"),
+         f"cost at 1 m/s: {status('walker')}; at {WALKER_FAST.split('=')[1]} m/s (walker-fast): "
+         f"{status('walker-fast')}"),
     ]
     out = ["## Paper 3, section 5.2, claim by claim", "", "| claim | measured here | status |", "|---|---|---|"]
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
@@ -774,7 +773,7 @@ def main(argv=None) -> None:
     lines[4:4] = [f"{count} The figures come from the code as it is; a missed line is a missed target, not a "
                   "rounding. The swimmer's target is met only in another setting (swimmer-10s: 10 s from a "
                   "travelling wave, not 5 s from rest), and the walker's distance only in another (walker-fast: the "
-                  "cost at 1.5 m/s, not 1); each task's two sections count as one target.", ""]
+                  "cost at 1.2 m/s, not 1); each task's two sections count as one target.", ""]
     emit(lines, args.write, console)
 
 

@@ -167,19 +167,18 @@ def test_lqr_on_the_walker_must_keep_its_falls_under_a_tenth_while_its_distance_
 
 
 def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_target():
-    """walker-fast is the walker with its cost at 1.5 m/s, in run directories of its own; lqr
+    """walker-fast is the walker with its cost at 1.2 m/s, in run directories of its own; lqr
     gets the task's C-step settings as its own flags; its lines count toward the walker's
     targets (one target per line, met when either section meets it), lqr's lines included."""
     spec = results.SPECS["walker-fast"]
-    assert results.make_task("walker-fast").config.v_target == 1.5 and results.make_task("walker").config.v_target == 1.0
+    assert results.make_task("walker-fast").config.v_target == 1.2 and results.make_task("walker").config.v_target == 1.0
     assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v0-fast-gps-s0"
-    lqr = results.algo_config("walker-fast", "lqr")
-    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult) == (0.2, 0.5, 1.0)
-    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1 --lqr.min-step-mult 0.5"
-    plain = results.algo_config("walker", "lqr")
-    assert (plain.kl_step, plain.min_step_mult, plain.max_step_mult) == (0.2, 0.01, 1.0)
+    for key in ("walker", "walker-fast"):
+        lqr = results.algo_config(key, "lqr")
+        assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.2, 0.01, 1.0, 5)
+    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1"
     gps = results.algo_config("walker-fast", "gps")
-    assert (gps.traj.min_step_mult, gps.policy.width, gps.nu) == (0.5, 256, 0.01)
+    assert (gps.traj.kl_step, gps.policy.width, gps.nu) == (0.2, 256, 0.01)
     far = "last iteration: distance / the demonstration's: > 1"
     falls = "controllers' noisy rollouts: largest share that fell at any iteration: <= 0.1"
     page = "\n".join(["## walker (30 iterations)", "", "| a | b | c | d | e | f |",
@@ -192,7 +191,7 @@ def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_targe
     count, task_met = results.tally(rows)
     assert count == "**Targets met: 2 of 4 lines; 2 of 2 targets by at least one of the algorithms.**"
     claims = "\n".join(results.claims_table(task_met, {}))
-    assert "cost at 1 m/s: does not hold yet" in claims and "at 1.5 m/s (walker-fast): **holds** (gps:" in claims
+    assert "cost at 1 m/s: does not hold yet" in claims and "at 1.2 m/s (walker-fast): **holds** (gps:" in claims
 
 
 def test_the_swimmer_reference_gait_swims_forward_and_standing_still_does_not():
@@ -417,7 +416,7 @@ def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
     assert "old text" not in text and "## walker (20 iterations)" in text and "untouched" in text
     assert "**Targets met: 3 of 5 lines; 3 of 3 targets by at least one of the algorithms.** Rest." in text
     assert ("| walker and walker-fast target lines above | cost at 1 m/s: **holds** (gps: every target line met); "
-            "at 1.5 m/s (walker-fast): not run |") in text
+            "at 1.2 m/s (walker-fast): not run |") in text
     assert "| x | kept as it was |" in text
     assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
 
