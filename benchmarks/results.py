@@ -393,6 +393,24 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+def shown(value: float, what: str) -> str:
+    """value to 3 significant digits, or to as many more as it takes not to read as the line's
+    bound when it is not the bound (1.005 under "> 1" is "1.005", not "1")."""
+    bound = float(re.sub(r"^[<>=\s]+", "", what.rsplit(": ", 1)[-1]).split()[0])
+    for digits in range(3, 8):
+        text = f"{value:.{digits}g}"
+        if float(text) != bound or value == bound:
+            return text
+    return text
+
+
+def target_row(algo: str, what: str, values: list[float], met: bool) -> str:
+    """One row of a section's target table: the per-seed values, their median and the worst."""
+    cells = ", ".join(shown(v, what) for v in values)
+    return (f"| {algo} | {what} | {cells} | {shown(statistics.median(values), what)} | "
+            f"{shown(worst_of(what, values), what)} | {'**met**' if met else 'missed'} |")
+
+
 def worst_of(what: str, values: list[float]) -> float:
     """The worst seed's value of a target line: the smallest where the target is a lower
     bound ("... : >= 3", "... : > 1"), the largest where it is an upper one ("... : < 0.10")."""
@@ -727,15 +745,9 @@ def main(argv=None) -> None:
             if lqr_rows and task == "swimmer":  # the claims table's rows: the task's own setting
                 swim[algo] = (statistics.median(max(float(r["policy/train_metric"]) for r in rows) for rows in runs_rows),
                               statistics.median(max(float(r["metric"]) for r in rows) for rows in lqr_rows))
-            for what, values, met in judged:
-                worst = worst_of(what, values)
-                lines.append(f"| {algo} | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
-                             f"{statistics.median(values):.3g} | {worst:.3g} | {'**met**' if met else 'missed'} |")
+            lines += [target_row(algo, *line) for line in judged]
         if base == "walker":
-            for what, values, met in lqr_walker_lines(lqr_rows):
-                lines.append(f"| lqr | {what} | {', '.join(f'{v:.3g}' for v in values)} | "
-                             f"{statistics.median(values):.3g} | {worst_of(what, values):.3g} | "
-                             f"{'**met**' if met else 'missed'} |")
+            lines += [target_row("lqr", *line) for line in lqr_walker_lines(lqr_rows)]
         lines.append("")
         if base == "swimmer":
             lines += [swimmer_reference(task) + " " + swimmer_speeds(results, lqr_rows, made.T * made.dt), ""]
@@ -772,8 +784,8 @@ def main(argv=None) -> None:
         lines += trpo_part(args, console)
     lines[4:4] = [f"{count} The figures come from the code as it is; a missed line is a missed target, not a "
                   "rounding. The swimmer's target is met only in another setting (swimmer-10s: 10 s from a "
-                  "travelling wave, not 5 s from rest), and the walker's distance only in another (walker-fast: the "
-                  "cost at 1.2 m/s, not 1); each task's two sections count as one target.", ""]
+                  "travelling wave, not 5 s from rest); the walker's is measured in a second one as well "
+                  "(walker-fast: the cost at 1.2 m/s, not 1). Each task's two sections count as one target.", ""]
     emit(lines, args.write, console)
 
 

@@ -421,6 +421,18 @@ def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
     assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
 
 
+def test_a_value_near_its_bound_is_shown_with_the_digits_that_tell_them_apart():
+    """3 significant digits, more where the rounding would read as the bound itself."""
+    far = "distance / the demonstration's: > 1"
+    assert results.shown(0.9832, far) == "0.983" and results.shown(1.0046, far) == "1.005"
+    assert results.shown(1.0, far) == "1" and results.shown(0.9996, far) == "0.9996"
+    grows = "mean of the last 5 / iteration 1's: > 1.02"
+    assert results.shown(1.0213, grows) == "1.021" and results.shown(1.0288, grows) == "1.03"
+    assert results.shown(3, "slots (of 4): >= 3") == "3" and results.shown(0.1, "fell: <= 0.1") == "0.1"
+    assert results.target_row("lqr", grows, [1.0213, 1.0288, 1.0124], False) == \
+        f"| lqr | {grows} | 1.021, 1.03, 1.01 | 1.021 | 1.01 | missed |"
+
+
 def test_the_worst_seed_is_the_lowest_under_a_lower_bound_and_the_highest_under_an_upper_one():
     assert results.worst_of("distance / the demonstration's (iteration 1): > 1", [0, 1.03, 0.99]) == 0
     assert results.worst_of("slots inserted (of 4) in each of the last 5 iterations: >= 3", [4, 2, 3]) == 2
