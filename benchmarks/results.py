@@ -301,7 +301,7 @@ def walker_reference(key: str, lqr_rows: list[list[dict]]) -> str:
 
 
 def lqr_walker_lines(runs_rows: list[list[dict]]) -> list[tuple[str, list[float], bool]]:
-    """(what, per-seed values, met) for lqr on the walker (issue: its controllers must keep at
+    """(what, per-seed values, met) for lqr on the walker (the target: its controllers keep at
     most 10% falls at every iteration while their distance grows), on its noisy rollouts, as
     lqr trains: the largest share fallen at any iteration, and the mean distance of the
     standing rollouts over the last 5 iterations against iteration 1's (the demonstration's own
