@@ -555,6 +555,15 @@ def _horizon_s(task_name: str, options: tuple[str, ...] = ()) -> float:
     return task.T * task.dt
 
 
+def plotted(task: str, row: dict, split: str) -> float:
+    """The value a section's figure plots for one metrics row and split: the network's metric,
+    or on the walker (any of its sections), whose distance is nan where the network fell, the
+    share of its rollouts that stood."""
+    if task_of(task)[0] == "walker":
+        return 1.0 - float(row[f"policy/{split}_fell"])
+    return float(row[f"policy/{split}_metric"])
+
+
 def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: str,
            refs: tuple[tuple[float, str], ...] = ()) -> None:
     """The network's curves; `refs`: (y, label) horizontal reference lines (a target, a start)."""
@@ -564,15 +573,13 @@ def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: 
     import matplotlib.pyplot as plt
     import numpy as np
 
+    walker = task_of(task)[0] == "walker"  # walker-fast too
     fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
     for algo, runs_rows in results.items():
         n = min(len(r) for r in runs_rows)
         xs = [int(runs_rows[0][i]["samples"]) for i in range(n)]
         for split, style in (("train", "-"), ("test", "--")):
-            if task == "walker":  # its distance is nan where the network fell: plot the share standing
-                ys = np.array([[1.0 - float(r[i][f"policy/{split}_fell"]) for i in range(n)] for r in runs_rows])
-            else:
-                ys = np.array([[float(r[i][f"policy/{split}_metric"]) for i in range(n)] for r in runs_rows])
+            ys = np.array([[plotted(task, r[i], split) for i in range(n)] for r in runs_rows])
             ax.plot(xs, np.median(ys, 0), style, color=COLOURS.get(algo), label=f"{algo}, {split}")
             ax.fill_between(xs, ys.min(0), ys.max(0), color=COLOURS.get(algo), alpha=0.12)
     if task in ("peg2d", "peg3d"):
@@ -580,7 +587,7 @@ def figure(task: str, results: dict[str, list[list[dict]]], path: Path, ylabel: 
     for i, (y, label) in enumerate(refs):
         ax.axhline(y, color=("gray", "tab:green", "tab:red", "black")[i % 4], lw=0.9, ls=":", label=label)
     ax.set_xlabel("samples (rollouts)")
-    ax.set_ylabel("share of the network's rollouts that did not fall" if task == "walker" else ylabel)
+    ax.set_ylabel("share of the network's rollouts that did not fall" if walker else ylabel)
     ax.set_title(f"{task}: the network alone, median and range over seeds")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)

@@ -421,6 +421,12 @@ def test_into_updates_one_task_s_section_and_recounts_the_page(tmp_path):
     assert [t for t, *_ in results.page_targets(text)] == ["peg2d"] * 2 + ["walker"] * 3
 
 
+def test_every_walker_section_plots_the_share_standing_and_the_others_their_metric():
+    row = {"policy/train_fell": "0.5", "policy/train_metric": "nan", "policy/test_fell": "0", "policy/test_metric": "4.8"}
+    assert results.plotted("walker", row, "train") == 0.5 and results.plotted("walker-fast", row, "test") == 1.0
+    assert results.plotted("swimmer-10s", row, "test") == 4.8
+
+
 def test_a_value_near_its_bound_is_shown_with_the_digits_that_tell_them_apart():
     """3 significant digits, more where the rounding would read as the bound itself."""
     far = "distance / the demonstration's: > 1"
