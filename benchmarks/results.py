@@ -173,20 +173,24 @@ def algo_config(task: str, algo: str):
     spec = SPECS.get(task)
     if spec is None:
         return config
-    names = {f.name for f in dataclasses.fields(config)}
-    if spec.traj and "traj" in names:
+    if spec.traj and _c_step_prefix(algo) == "traj.":
         config = _replaced(config, {f"traj.{k}": v for k, v in spec.traj.items()})
-    elif spec.traj and set(spec.traj) <= names:  # lqr: the C-step is the whole algorithm
+    elif spec.traj and set(spec.traj) <= {f.name for f in dataclasses.fields(config)}:  # lqr: the C-step is all of it
         config = _replaced(config, spec.traj)
     return _replaced(config, spec.algos.get(algo, {}))
 
 
-def settings_flags(spec: TaskSpec, algo: str) -> str:
-    """The task's settings for algo as `policysearch train` flags."""
+def _c_step_prefix(algo: str) -> str:
+    """Where the algorithm's config keeps the C-step settings: "traj." (the guided algorithms)
+    or "" (lqr, whose fields they are)."""
     from policysearch import algos
 
-    nested = any(f.name == "traj" for f in dataclasses.fields(algos.entry(algo).config_cls()))
-    dotted = {**{("traj." if nested else "") + k: v for k, v in spec.traj.items()}, **spec.algos.get(algo, {})}
+    return "traj." if any(f.name == "traj" for f in dataclasses.fields(algos.entry(algo).config_cls)) else ""
+
+
+def settings_flags(spec: TaskSpec, algo: str) -> str:
+    """The task's settings for algo as `policysearch train` flags."""
+    dotted = {**{_c_step_prefix(algo) + k: v for k, v in spec.traj.items()}, **spec.algos.get(algo, {})}
     return " ".join(f"--{algo}.{k.replace('_', '-')} {v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool)
                     else f"--{algo}.{k.replace('_', '-')} {v}" for k, v in dotted.items())
 
