@@ -397,10 +397,18 @@ def claims_table(task_met: dict[str, dict[str, bool]], swim: dict[str, tuple[flo
     return out + [f"| {a} | {b} | {c} |" for a, b, c in rows] + [""]
 
 
+def _bound(what: str) -> tuple[str, float]:
+    """A target line's bound, its last ": "-separated part: (comparison, value), e.g.
+    ">= 2.1 (speed = distance / 5 s)" -> (">=", 2.1)."""
+    text = what.rsplit(": ", 1)[-1]
+    op = re.match(r"[<>=]*", text).group()
+    return op, float(text[len(op):].split()[0])
+
+
 def shown(value: float, what: str) -> str:
     """value to 3 significant digits, or to as many more as it takes not to read as the line's
     bound when it is not the bound (1.005 under "> 1" is "1.005", not "1")."""
-    bound = float(re.sub(r"^[<>=\s]+", "", what.rsplit(": ", 1)[-1]).split()[0])
+    bound = _bound(what)[1]
     for digits in range(3, 8):
         text = f"{value:.{digits}g}"
         if float(text) != bound or value == bound:
@@ -418,8 +426,7 @@ def target_row(algo: str, what: str, values: list[float], met: bool) -> str:
 def worst_of(what: str, values: list[float]) -> float:
     """The worst seed's value of a target line: the smallest where the target is a lower
     bound ("... : >= 3", "... : > 1"), the largest where it is an upper one ("... : < 0.10")."""
-    bound = what.rsplit(": ", 1)[-1]
-    return max(values) if bound.startswith("<") else min(values)
+    return max(values) if _bound(what)[0].startswith("<") else min(values)
 
 
 CLAIM_TASKS = {"Insertion": ("peg2d", "peg3d"), "Octopus": ("octopus",), "Swimmer": ("swimmer", "swimmer-10s"),
