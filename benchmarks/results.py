@@ -78,6 +78,12 @@ WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
 # cost's optimum and nothing is left to improve; at 1.2 m/s the cost asks for more than the
 # demonstration gives, as in paper 3, whose demonstration came from elsewhere.
 WALKER_FAST = "v_target=1.2"
+# lqr at 1.2 m/s: a constant KL step of 0.05 nats per time step (the multiplier held at 1). With
+# the walker's own C-step the multiplier sinks to its floor by iterations 12-17 and the distance
+# stops growing (1.01-1.03 over 30 iterations); held at 0.05 it grows 1.02-1.05 with at most 1 of
+# 10 rollouts fallen (0.1 falls 2-5 of 10). In gps the same step leaves the network behind its
+# moving controllers (docs/design.md, "A constant step at 1.2 m/s"), so gps keeps the walker's.
+WALKER_FAST_LQR = {"kl_step": 0.05, "min_step_mult": 1.0}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
 
@@ -120,7 +126,7 @@ SPECS = {
                         "gps-known": WALKER_NET | {"nu": 0.01}},  # gps-known: push recovery, its table
                        not_run=WALKER_MDGPS),
     # the walker whose cost asks for 1.2 m/s, more than its demonstration's 0.95 m/s (see WALKER_FAST)
-    "walker-fast": TaskSpec(30, 300, WALKER_PAPER, WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}},
+    "walker-fast": TaskSpec(30, 300, WALKER_PAPER, WALKER_TRAJ, {"gps": WALKER_NET | {"nu": 0.01}, "lqr": WALKER_FAST_LQR},
                             task="walker", options=(WALKER_FAST,), target_of="walker",
                             not_run="It was not run in this setting: with the walker's own setting it fell on every "
                                     "rollout (the walker section above)."),

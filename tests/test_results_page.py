@@ -168,15 +168,18 @@ def test_lqr_on_the_walker_must_keep_its_falls_under_a_tenth_while_its_distance_
 
 def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_target():
     """walker-fast is the walker with its cost at 1.2 m/s, in run directories of its own; lqr
-    gets the task's C-step settings as its own flags; its lines count toward the walker's
+    gets the task's C-step settings as its own flags (walker-fast's own: a constant step); its lines count toward the walker's
     targets (one target per line, met when either section meets it), lqr's lines included."""
     spec = results.SPECS["walker-fast"]
     assert results.make_task("walker-fast").config.v_target == 1.2 and results.make_task("walker").config.v_target == 1.0
     assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v0-fast-gps-s0"
-    for key in ("walker", "walker-fast"):
-        lqr = results.algo_config(key, "lqr")
-        assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.2, 0.01, 1.0, 5)
-    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1"
+    lqr = results.algo_config("walker", "lqr")
+    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.2, 0.01, 1.0, 5)
+    assert results.settings_flags(results.SPECS["walker"], "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1"
+    # at 1.2 m/s lqr takes a constant step of 0.05 (the multiplier held at 1); gps keeps the walker's
+    lqr = results.algo_config("walker-fast", "lqr")
+    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.05, 1.0, 1.0, 5)
+    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.05 --lqr.max-step-mult 1 --lqr.min-step-mult 1"
     gps = results.algo_config("walker-fast", "gps")
     assert (gps.traj.kl_step, gps.policy.width, gps.nu) == (0.2, 256, 0.01)
     far = "last iteration: distance / the demonstration's: > 1"
