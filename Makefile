@@ -7,19 +7,26 @@ STAMP  := $(VENV)/.installed
 COMPARE := .venv-compare
 SB3_JSON := runs/compare/trpo_vs_sb3.json
 
-.PHONY: install train test benchmark results compare clean
+.PHONY: install lock train test benchmark results compare clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
 	@# Offscreen rendering (MUJOCO_GL=egl) needs EGL and Mesa's software drivers.
 	@ldconfig -p | grep -q 'libEGL.so.1 ' || { command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
 		apt-get update -qq && apt-get install -y -qq libegl1 libgl1-mesa-dri >/dev/null; } || \
 		echo "warning: libEGL not found; rendering needs libegl1 + libgl1-mesa-dri (or MUJOCO_GL=osmesa with libosmesa6)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -c requirements.lock -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+## requirements.lock remade: the newest versions pyproject.toml's ranges allow, in a fresh venv.
+lock:
+	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock && .venv-lock/bin/pip install --quiet --upgrade pip
+	.venv-lock/bin/pip install --quiet -e '.[test]'
+	{ sed -n 1,2p requirements.lock; .venv-lock/bin/pip freeze --exclude-editable; } > requirements.lock.new
+	mv requirements.lock.new requirements.lock && rm -rf .venv-lock
 
 ## The main job: LQR with the GMM prior on the default task (reacher2d).
 train: $(STAMP)

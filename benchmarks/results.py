@@ -307,8 +307,8 @@ def walker_reference(key: str, lqr_rows: list[list[dict]]) -> str:
         per_seed = ", ".join(f"{float(rows[0]['metric']):.2f} -> {float(rows[-1]['metric']):.2f}" for rows in lqr_rows)
         text += (f" `lqr` (`{flags}`), its noisy rollouts' distance from iteration 1 to {len(lqr_rows[0])}: "
                  f"{per_seed} m.")
-    return text + (" The runs give the same numbers when re-made on the same machine, not on another CPU: the walker's "
-                   "contacts turn a difference in the last digits into another gait within 30 iterations "
+    return text + (" The runs give the same numbers when re-made on the same machine, not always on another: the walker's "
+                   "contacts can turn a difference in the last digits into another gait within 30 iterations "
                    "(docs/design.md, \"Reproducibility across machines\").")
 
 
