@@ -81,7 +81,7 @@ WALKER_FAST = "v_target=1.2"
 # lqr at 1.2 m/s: a constant KL step of 0.05 nats per time step (the multiplier held at 1). With
 # the walker's own C-step the multiplier sinks to its floor by iterations 12-17 and the distance
 # stops growing (1.01-1.03 over 30 iterations); held at 0.05 it grows 1.02-1.05 with at most 1 of
-# 10 rollouts fallen (0.1 falls 2-5 of 10). In gps the same step leaves the network behind its
+# 10 rollouts fallen (0.1 lets up to 5 of 10 fall). In gps the same step leaves the network behind its
 # moving controllers (docs/design.md, "A constant step at 1.2 m/s"), so gps keeps the walker's.
 WALKER_FAST_LQR = {"kl_step": 0.05, "min_step_mult": 1.0}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
@@ -307,9 +307,10 @@ def walker_reference(key: str, lqr_rows: list[list[dict]]) -> str:
         per_seed = ", ".join(f"{float(rows[0]['metric']):.2f} -> {float(rows[-1]['metric']):.2f}" for rows in lqr_rows)
         text += (f" `lqr` (`{flags}`), its noisy rollouts' distance from iteration 1 to {len(lqr_rows[0])}: "
                  f"{per_seed} m.")
-    return text + (" The runs give the same numbers when re-made on the same machine, not always on another: the walker's "
-                   "contacts can turn a difference in the last digits into another gait within 30 iterations "
-                   "(docs/design.md, \"Reproducibility across machines\").")
+    text += (" The runs give the same numbers when re-made on the same machine, not always on another: the walker's "
+             "contacts can turn a difference in the last digits into another gait within 30 iterations "
+             "(docs/design.md, \"Reproducibility across machines\").")
+    return text
 
 
 def lqr_walker_lines(runs_rows: list[list[dict]]) -> list[tuple[str, list[float], bool]]:

@@ -168,8 +168,9 @@ def test_lqr_on_the_walker_must_keep_its_falls_under_a_tenth_while_its_distance_
 
 def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_target():
     """walker-fast is the walker with its cost at 1.2 m/s, in run directories of its own; lqr
-    gets the task's C-step settings as its own flags (walker-fast's own: a constant step); its lines count toward the walker's
-    targets (one target per line, met when either section meets it), lqr's lines included."""
+    gets the task's C-step settings as its own flags (walker-fast's own: a constant step); its
+    lines count toward the walker's targets (one target per line, met when either section meets
+    it), lqr's lines included."""
     spec = results.SPECS["walker-fast"]
     assert results.make_task("walker-fast").config.v_target == 1.2 and results.make_task("walker").config.v_target == 1.0
     assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v0-fast-gps-s0"
