@@ -50,6 +50,8 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--algo", "mdgps", "--mdgps.policy.width", "0"], "policy.width=0 is out of range; allowed: in [1, "
                                                                     "65536] (--mdgps.policy.width)"),
         (["train", "--algo", "gps-known", "--gps-known.planner.fd-eps", "-1"], "(--gps-known.planner.fd-eps)"),
+        (["train", "--algo", "gps", "--gps.policy.augment", "-1"], "policy.augment=-1 is out of range; allowed: in [0, 64]"),
+        (["train", "--algo", "cem-net", "--cem-net.policy.augment", "2"], "no controller labels a perturbed state"),
         (["train", "--task", "hopper", "--task-options", "healthy_z=2,1"], "healthy_z=2.0,1.0 is not a range"),
         (["bench", str(SPECS / "paper3-figure1.toml"), "--serial", "--address", "auto"], "give one of them"),
     ],

@@ -42,6 +42,48 @@ def test_fit_matches_a_linear_controller_and_sets_the_noise_from_the_precision()
     assert float(pol.weighted_loss(cfg, params, obs.at[:50].set(jnp.nan), wild, prec, w)) == pytest.approx(float(loss))
 
 
+def test_augmented_states_keep_the_samples_and_perturb_by_their_spread():
+    from policysearch import guided
+
+    scale = jnp.array([1.0, 2.0, 0.0])
+    X = jax.random.normal(jax.random.PRNGKey(20), (2, 400, 3, 3)) * scale
+    use = jnp.ones((2, 400, 3), bool).at[1, 1:, 2].set(False)  # one usable sample: no spread
+    Xa, ua = guided.augment_states(X, use, 2, 0.5, jax.random.PRNGKey(21))
+    assert Xa.shape == (2, 1200, 3, 3) and ua.shape == (2, 1200, 3)
+    np.testing.assert_array_equal(Xa[:, :400], X)  # the samples first, then their copies
+    np.testing.assert_array_equal(ua, jnp.tile(use, (1, 3, 1)))
+    d = (Xa[:, 400:].reshape(2, 2, 400, 3, 3) - X[:, None])  # [M, copies, N, T, dX]
+    np.testing.assert_allclose(d[0].std(axis=(0, 1)), 0.5 * jnp.broadcast_to(scale, (3, 3)), rtol=0.1)
+    assert float(jnp.abs(d[1, :, :, 2]).max()) == 0.0  # a step with one usable sample is copied as it is
+
+
+def test_augmented_fit_learns_the_controllers_feedback_where_the_samples_do_not_vary():
+    """Samples of a linear controller u = K x + k that lie on one line in state space do not
+    determine K off that line; the fit on their perturbed copies, each labelled K x' + k, does.
+    A linear network (depth 0) shows its gains directly."""
+    from policysearch import guided
+    from policysearch.lingauss import from_covariance
+
+    dX, dU, T, N = 4, 2, 3, 30
+    K = jax.random.normal(jax.random.PRNGKey(22), (dU, dX))
+    k = jnp.array([0.3, -0.2])
+    ctrl = from_covariance(jnp.broadcast_to(K, (1, T, dU, dX)), jnp.broadcast_to(k, (1, T, dU)),
+                           jnp.broadcast_to(jnp.eye(dU), (1, T, dU, dU)))
+    along = jnp.array([1.0, 1.0, 1.0, 1.0]) / 2
+    X = (jax.random.normal(jax.random.PRNGKey(23), (1, N, T, 1)) * along)  # every state on one line
+    gains = {}
+    for copies in (0, 4):
+        cfg = pol.PolicyConfig(depth=0, steps=3000, lr=1e-2, augment=copies, augment_std=1.0)
+        params = pol.init(cfg, dX, dU, jax.random.PRNGKey(24))
+        opt_state = pol.optimizer(cfg).init(params.net)
+        params, *_ = guided.fit_policy(cfg, lambda x: x, params, opt_state, ctrl, X, jnp.ones((1,), bool),
+                                       jax.random.PRNGKey(25))
+        gains[copies] = params.net.layers[0].weight / params.obs_std
+    err = {c: float(jnp.linalg.norm(g - K) / jnp.linalg.norm(K)) for c, g in gains.items()}
+    assert err[4] < 0.05, err
+    assert err[0] > 0.3, err  # the plain fit only matches K along the line
+
+
 def test_linearization_of_a_linear_policy_is_exact():
     """depth 0: mu(o) = W (o - m) / s + b, so K = W / s, k = b - K m and S = diag(sigma^2)."""
     cfg = pol.PolicyConfig(depth=0)

@@ -429,6 +429,13 @@ class PolicyConfig:
     # The fit returns the mean of its last average * steps Adam iterates (Polyak-Ruppert tail
     # averaging; 0: the last iterate), which steadies a network from one fit to the next.
     average: float = 0.0
+    # State-noise augmentation of the S-step (guided policy search only; docs/design.md,
+    # "Augmenting the fit with perturbed states"): each sampled state is copied `augment` times,
+    # each copy x + augment_std * s_t * eps (eps ~ N(0, I), s_t the per-dimension spread of the
+    # condition's samples at step t) and labelled by the controller's mean action there, K_t x + k_t.
+    # It shows the network the controller's feedback around its samples, not only its actions on them.
+    augment: int = 0  # perturbed copies of each sampled state (0: none, the paper's fit)
+    augment_std: float = 0.5  # their noise, in units of the samples' spread at each step
 
     def __post_init__(self):
         _check_types("policy.", self)
@@ -439,6 +446,8 @@ class PolicyConfig:
             ("batch_size", 1 <= self.batch_size <= 1_000_000, "in [1, 1000000]"),
             ("lr", self.lr > 0, "> 0"),
             ("average", 0 <= self.average <= 1, "in [0, 1] (the fraction of the fit's steps averaged)"),
+            ("augment", 0 <= self.augment <= 64, "in [0, 64] (perturbed copies of each sampled state)"),
+            ("augment_std", 0 <= self.augment_std < float("inf"), ">= 0 and finite"),
         ])
         _choice("policy.", self, "activation", ACTIVATION_NAMES)
         _choice("policy.", self, "weighting", ("precision", "uniform"))
@@ -563,6 +572,9 @@ class ReweightNetConfig(WeightingConfig):
             ("min_std", self.min_std > 0, "> 0"),
             ("eval_rollouts", self.eval_rollouts >= 0, ">= 0"),
         ])
+        if self.policy.augment:
+            raise ConfigError(f"{self.section}policy.augment={self.policy.augment} is not valid here; allowed: 0 (these "
+                              "baselines refit the actions taken, and no controller labels a perturbed state)")
 
 
 @dataclasses.dataclass(frozen=True)

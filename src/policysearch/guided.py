@@ -80,11 +80,17 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
 
     Conditions with use [M] False (or rollouts with use [M, N] False, or steps with use
     [M, N, T] False) are left out; weight [M, T] (None: all 1) is normalized to mean 1 over the
-    points used. Returns (params, opt_state, loss before, loss after).
+    points used. With config.augment > 0 the points are the samples and their perturbed copies
+    (`augment_states`), each labelled by the controller at its own state. Returns (params,
+    opt_state, loss before, loss after), the losses over all those points.
     """
     M, N, T, _ = X.shape
     use = jnp.asarray(use).reshape(jnp.shape(use) + (1,) * (3 - jnp.ndim(use)))
     use = jnp.broadcast_to(use, (M, N, T))  # [M, N, T]
+    if config.augment:
+        key, k_aug = jax.random.split(key)
+        X, use = augment_states(X, use, config.augment, config.augment_std, k_aug)
+        N = X.shape[1]
     mu, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
     dU = mu.shape[-1]
     prec = jnp.broadcast_to(P[:, None], (M, N) + P.shape[1:]).reshape(-1, dU, dU)
@@ -104,6 +110,26 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     if config.weighting == "uniform":  # the noise from the precisions themselves, as pol.fit sets it
         params = params._replace(std=jnp.sqrt(1.0 / jnp.diagonal(jnp.einsum("n,nuv->uv", p, prec))))
     return params._replace(std=params.std * jnp.sqrt(1.0 - entropy_penalty)), opt_state, before, after
+
+
+def augment_states(X: jax.Array, use: jax.Array, copies: int, scale: float, key: jax.Array):
+    """The samples X [M, N, T, dX] and `copies` perturbed copies of each: X' [M, (1 + copies) N,
+    T, dX], the copies x + scale * s_{m,t} * eps with eps ~ N(0, I) and s_{m,t} [dX] the spread
+    (standard deviation per dimension) of condition m's usable samples at step t; use' the
+    copies' usable steps, their originals'. A step with fewer than two usable samples has
+    spread 0, so its copies are the sample itself."""
+    w = use.astype(X.dtype)[..., None]  # [M, N, T, 1]
+    count = jnp.sum(w, axis=1)  # [M, T, 1]
+    mean = jnp.sum(w * X, axis=1) / jnp.maximum(count, 1.0)
+    var = jnp.sum(w * (X - mean[:, None]) ** 2, axis=1) / jnp.maximum(count - 1.0, 1.0)
+    spread = jnp.where(count >= 2, jnp.sqrt(var), 0.0)  # [M, T, dX]
+    eps = jax.random.normal(key, (copies,) + X.shape, X.dtype)
+    copies_X = X[None] + scale * spread[None, :, None] * eps  # [C, M, N, T, dX]
+    X_all = jnp.concatenate([X[None], copies_X], axis=0)  # [1 + C, M, N, T, dX]
+    use_all = jnp.broadcast_to(use[None], (1 + copies,) + use.shape)
+    M, N, T, dX = X.shape
+    return (jnp.moveaxis(X_all, 0, 1).reshape(M, (1 + copies) * N, T, dX),
+            jnp.moveaxis(use_all, 0, 1).reshape(M, (1 + copies) * N, T))
 
 
 @functools.partial(jax.jit, static_argnames=("config", "observe"))
