@@ -55,6 +55,12 @@ def test_augmented_states_keep_the_samples_and_perturb_by_their_spread():
     d = (Xa[:, 400:].reshape(2, 2, 400, 3, 3) - X[:, None])  # [M, copies, N, T, dX]
     np.testing.assert_allclose(d[0].std(axis=(0, 1)), 0.5 * jnp.broadcast_to(scale, (3, 3)), rtol=0.1)
     assert float(jnp.abs(d[1, :, :, 2]).max()) == 0.0  # a step with one usable sample is copied as it is
+    # only the dimensions given are perturbed: the fit gives those the observation depends on
+    dims = guided.observed_dims(lambda x: jnp.exp(x[..., 2:3]) * x[..., :1], X[0, 0])
+    np.testing.assert_array_equal(dims, [True, False, True])
+    Xo, _ = guided.augment_states(X, use, 2, 0.5, jax.random.PRNGKey(21), dims)
+    np.testing.assert_array_equal(Xo[..., 1], jnp.tile(X[..., 1], (1, 3, 1)))
+    np.testing.assert_array_equal(Xo[..., 0], Xa[..., 0])
 
 
 def test_augmented_fit_learns_the_controllers_feedback_where_the_samples_do_not_vary():

@@ -432,7 +432,8 @@ class PolicyConfig:
     # State-noise augmentation of the S-step (guided policy search only; docs/design.md,
     # "Augmenting the fit with perturbed states"): each sampled state is copied `augment` times,
     # each copy x + augment_std * s_t * eps (eps ~ N(0, I), s_t the per-dimension spread of the
-    # condition's samples at step t) and labelled by the controller's mean action there, K_t x + k_t.
+    # condition's samples at step t, observed dimensions only) and labelled by the controller's
+    # mean action there, K_t x + k_t.
     # It shows the network the controller's feedback around its samples, not only its actions on them.
     augment: int = 0  # perturbed copies of each sampled state (0: none, the paper's fit)
     augment_std: float = 0.5  # their noise, in units of the samples' spread at each step

@@ -89,7 +89,7 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     use = jnp.broadcast_to(use, (M, N, T))  # [M, N, T]
     if config.augment:
         key, k_aug = jax.random.split(key)
-        X, use = augment_states(X, use, config.augment, config.augment_std, k_aug)
+        X, use = augment_states(X, use, config.augment, config.augment_std, k_aug, observed_dims(observe, X[0, 0]))
         N = X.shape[1]
     mu, P = jax.vmap(pol.controller_targets)(ctrl, X)  # [M, N, T, dU], [M, T, dU, dU]
     dU = mu.shape[-1]
@@ -112,17 +112,30 @@ def fit_policy(config: pol.PolicyConfig, observe, params, opt_state, ctrl: Linea
     return params._replace(std=params.std * jnp.sqrt(1.0 - entropy_penalty)), opt_state, before, after
 
 
-def augment_states(X: jax.Array, use: jax.Array, copies: int, scale: float, key: jax.Array):
+def observed_dims(observe, X: jax.Array) -> jax.Array:
+    """[dX] bool: the state dimensions the observation o(x) depends on at any of the states X
+    [n, dX] (its Jacobian's nonzero columns; for a task's o = x[obs_idx], exactly obs_idx)."""
+    J = jax.vmap(jax.jacfwd(observe))(X)  # [n, dO, dX]
+    return jnp.any(J != 0, axis=(0, 1))
+
+
+def augment_states(X: jax.Array, use: jax.Array, copies: int, scale: float, key: jax.Array,
+                   dims: jax.Array | None = None):
     """The samples X [M, N, T, dX] and `copies` perturbed copies of each: X' [M, (1 + copies) N,
     T, dX], the copies x + scale * s_{m,t} * eps with eps ~ N(0, I) and s_{m,t} [dX] the spread
     (standard deviation per dimension) of condition m's usable samples at step t; use' the
     copies' usable steps, their originals'. A step with fewer than two usable samples has
-    spread 0, so its copies are the sample itself."""
+    spread 0, so its copies are the sample itself. Only the dimensions dims [dX] (None: all)
+    are perturbed: the fit passes the observed ones (`observed_dims`), since a copy that
+    differs from its sample only where the network cannot see would give one observation two
+    labels."""
     w = use.astype(X.dtype)[..., None]  # [M, N, T, 1]
     count = jnp.sum(w, axis=1)  # [M, T, 1]
     mean = jnp.sum(w * X, axis=1) / jnp.maximum(count, 1.0)
     var = jnp.sum(w * (X - mean[:, None]) ** 2, axis=1) / jnp.maximum(count - 1.0, 1.0)
     spread = jnp.where(count >= 2, jnp.sqrt(var), 0.0)  # [M, T, dX]
+    if dims is not None:
+        spread = jnp.where(jnp.asarray(dims, bool), spread, 0.0)
     eps = jax.random.normal(key, (copies,) + X.shape, X.dtype)
     copies_X = X[None] + scale * spread[None, :, None] * eps  # [C, M, N, T, dX]
     X_all = jnp.concatenate([X[None], copies_X], axis=0)  # [1 + C, M, N, T, dX]
