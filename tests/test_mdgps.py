@@ -90,6 +90,17 @@ def test_augmented_fit_learns_the_controllers_feedback_where_the_samples_do_not_
     assert err[0] > 0.3, err  # the plain fit only matches K along the line
 
 
+def test_the_memory_estimate_counts_the_augmented_copies():
+    from policysearch import tasks
+
+    task = tasks.make("pointmass")
+    base = mdgps.Config(policy_buffer=3)
+    more = mdgps.Config(policy_buffer=3, policy=pol.PolicyConfig(augment=4))
+    points = 3 * len(task.train_conditions) * base.samples * task.T  # every step the fit holds, this iteration's too
+    per_copy = 8 * 3 * (task.dO + task.dU + task.dU**2) + 8 * task.dX
+    assert mdgps.memory_bytes(more, task) - mdgps.memory_bytes(base, task) >= 4 * points * per_copy
+
+
 def test_linearization_of_a_linear_policy_is_exact():
     """depth 0: mu(o) = W (o - m) / s + b, so K = W / s, k = b - K m and S = diag(sigma^2)."""
     cfg = pol.PolicyConfig(depth=0)

@@ -252,8 +252,10 @@ def memory_bytes(config, task) -> int:
     sizes: the core's (`local_lqr.memory_bytes`) plus the policy fit's targets per sample step
     (observation, action, precision), the network's evaluation rollouts, the sample buffer's
     states with the fit's targets at them (policy_buffer - 1 earlier iterations), and the
-    network and its fit (`policy.memory_bytes`)."""
-    per_step = 8 * 3 * (task.dO + task.dU + task.dU * task.dU)
+    network and its fit (`policy.memory_bytes`). With `policy.augment` copies every sampled
+    step holds 1 + augment points (the copies' states too)."""
+    copies = config.policy.augment
+    per_step = (1 + copies) * 8 * 3 * (task.dO + task.dU + task.dU * task.dU) + copies * 8 * task.dX
     core = local_lqr.memory_bytes(config.traj, task, config.samples + config.eval_rollouts, per_step)
     past = (config.policy_buffer - 1) * len(task.train_conditions) * config.samples * task.T
     return core + past * (8 * task.dX + per_step) + pol.memory_bytes(config.policy, task.dO, task.dU)
