@@ -55,6 +55,13 @@ def test_augmented_states_keep_the_samples_and_perturb_by_their_spread():
     d = (Xa[:, 400:].reshape(2, 2, 400, 3, 3) - X[:, None])  # [M, copies, N, T, dX]
     np.testing.assert_allclose(d[0].std(axis=(0, 1)), 0.5 * jnp.broadcast_to(scale, (3, 3)), rtol=0.1)
     assert float(jnp.abs(d[1, :, :, 2]).max()) == 0.0  # a step with one usable sample is copied as it is
+    # an unused step's state does not count, even where it is not finite (a fallen walker's)
+    part = use.at[0, 200:, 1].set(False)
+    wild, _ = guided.augment_states(X.at[0, 200:, 1].set(jnp.nan), part, 2, 0.5, jax.random.PRNGKey(21))
+    kept = wild[0, :, 1].reshape(3, 400, 3)[:, :200]  # the usable samples and their copies
+    assert bool(jnp.all(jnp.isfinite(kept)))
+    ratio = (kept[1:] - kept[0]).std(axis=(0, 1))[:2] / X[0, :200, 1, :2].std(axis=0)
+    np.testing.assert_allclose(ratio, [0.5, 0.5], rtol=0.1)  # the spread of the 200 usable ones
     # only the dimensions given are perturbed: the fit gives those the observation depends on
     dims = guided.observed_dims(lambda x: jnp.exp(x[..., 2:3]) * x[..., :1], X[0, 0])
     np.testing.assert_array_equal(dims, [True, False, True])

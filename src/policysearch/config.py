@@ -434,7 +434,8 @@ class PolicyConfig:
     # each copy x + augment_std * s_t * eps (eps ~ N(0, I), s_t the per-dimension spread of the
     # condition's samples at step t, observed dimensions only) and labelled by the controller's
     # mean action there, K_t x + k_t.
-    # It shows the network the controller's feedback around its samples, not only its actions on them.
+    # It shows the network the controller's feedback around its samples, not only its actions on
+    # them. On the walker it made the network fall more (the controllers' gains have spikes).
     augment: int = 0  # perturbed copies of each sampled state (0: none, the paper's fit)
     augment_std: float = 0.5  # their noise, in units of the samples' spread at each step
 

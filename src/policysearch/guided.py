@@ -129,10 +129,10 @@ def augment_states(X: jax.Array, use: jax.Array, copies: int, scale: float, key:
     are perturbed: the fit passes the observed ones (`observed_dims`), since a copy that
     differs from its sample only where the network cannot see would give one observation two
     labels."""
-    w = use.astype(X.dtype)[..., None]  # [M, N, T, 1]
-    count = jnp.sum(w, axis=1)  # [M, T, 1]
-    mean = jnp.sum(w * X, axis=1) / jnp.maximum(count, 1.0)
-    var = jnp.sum(w * (X - mean[:, None]) ** 2, axis=1) / jnp.maximum(count - 1.0, 1.0)
+    used = use[..., None]  # [M, N, T, 1]; an unused step's state may be anything, inf or NaN too
+    count = jnp.sum(used, axis=1)  # [M, T, 1]
+    mean = jnp.sum(jnp.where(used, X, 0.0), axis=1) / jnp.maximum(count, 1)
+    var = jnp.sum(jnp.where(used, X - mean[:, None], 0.0) ** 2, axis=1) / jnp.maximum(count - 1, 1)
     spread = jnp.where(count >= 2, jnp.sqrt(var), 0.0)  # [M, T, dX]
     if dims is not None:
         spread = jnp.where(jnp.asarray(dims, bool), spread, 0.0)
