@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from policysearch import guided
 from policysearch import policy as pol
 from policysearch.algos import mdgps
 from policysearch.run import TrainConfig, metric_columns_equal, read_metrics, train
@@ -43,8 +44,6 @@ def test_fit_matches_a_linear_controller_and_sets_the_noise_from_the_precision()
 
 
 def test_augmented_states_keep_the_samples_and_perturb_by_their_spread():
-    from policysearch import guided
-
     scale = jnp.array([1.0, 2.0, 0.0])
     X = jax.random.normal(jax.random.PRNGKey(20), (2, 400, 3, 3)) * scale
     use = jnp.ones((2, 400, 3), bool).at[1, 1:, 2].set(False)  # one usable sample: no spread
@@ -74,7 +73,6 @@ def test_augmented_fit_learns_the_controllers_feedback_where_the_samples_do_not_
     """Samples of a linear controller u = K x + k that lie on one line in state space do not
     determine K off that line; the fit on their perturbed copies, each labelled K x' + k, does.
     A linear network (depth 0) shows its gains directly."""
-    from policysearch import guided
     from policysearch.lingauss import from_covariance
 
     dX, dU, T, N = 4, 2, 3, 30
@@ -206,7 +204,7 @@ def test_sampling_the_network_from_iteration_two(monkeypatch):
     """sample="policy": the first iteration rolls out the initial controllers, the next ones the
     network with its noise; the core then sees the network's linearization as the controller the
     samples came from (and as the KL reference). sample="controllers" rolls out the controllers."""
-    from policysearch import guided, local_lqr, tasks
+    from policysearch import local_lqr, tasks
     from policysearch.sampler import LinearGaussianPolicy, LockstepSampler
 
     seen = []  # (state.ctrl, reference) the core was handed
@@ -301,7 +299,6 @@ def test_flags_of_another_algorithm_are_refused(tmp_path):
 def test_the_sample_buffer_keeps_the_last_iterations_newest_first_and_feeds_the_fit():
     """policy_buffer B: the fit sees this iteration's samples and the B - 1 before (an empty slot
     or an unusable condition weighs 0); with B = 1 it is this iteration's alone."""
-    from policysearch import guided
 
     M, N, T, dX = 2, 3, 4, 5
     batches = [jnp.full((M, N, T, dX), float(i)) for i in range(4)]
@@ -332,7 +329,7 @@ def test_the_sample_buffer_keeps_the_last_iterations_newest_first_and_feeds_the_
 def test_a_fit_with_the_buffer_equals_the_fit_on_all_the_samples_together():
     """mdgps with policy_buffer 2: the second iteration's S-step is the fit on both iterations'
     samples toward the new controllers (the same network, to rounding)."""
-    from policysearch import guided, tasks
+    from policysearch import tasks
     from policysearch.sampler import LockstepSampler
 
     task = tasks.make("pointmass")
@@ -361,7 +358,6 @@ def test_uniform_weighting_weighs_every_point_alike_and_keeps_the_noise_from_the
     """policy.weighting "uniform": the regression's P is the precisions' mean (tr P / dU) I.
     Where every P is already c I that is the precision weighting itself; elsewhere the fit
     differs, and the noise is the precision weighting's in both."""
-    from policysearch import guided
     from policysearch.lingauss import from_covariance
 
     M, N, T, dX, dU = 1, 4, 3, 2, 2
@@ -395,7 +391,6 @@ def test_steps_left_out_of_the_fit_do_not_change_it_and_the_policy_kl_skips_them
     """fit_policy with use [M, N, T]: the values at the steps left out (a fallen walker's
     states, where the controller's label is meaningless) change nothing; policy_kl averages
     over the steps kept only, and a step with none kept has KL 0."""
-    from policysearch import guided
     from policysearch.lingauss import from_covariance
 
     M, N, T, dX, dU = 2, 3, 4, 2, 2
@@ -426,7 +421,6 @@ def test_the_walker_leaves_a_rollout_that_fell_out_of_the_fit():
     fell, and a task without the method (a user's duck-typed one) keeps every step."""
     from types import SimpleNamespace
 
-    from policysearch import guided
     from policysearch.tasks import make
 
     walker = make("walker")

@@ -139,10 +139,12 @@ def augment_states(X: jax.Array, use: jax.Array, copies: int, scale: float, key:
     eps = jax.random.normal(key, (copies,) + X.shape, X.dtype)
     copies_X = X[None] + scale * spread[None, :, None] * eps  # [C, M, N, T, dX]
     X_all = jnp.concatenate([X[None], copies_X], axis=0)  # [1 + C, M, N, T, dX]
-    use_all = jnp.broadcast_to(use[None], (1 + copies,) + use.shape)
-    M, N, T, dX = X.shape
-    return (jnp.moveaxis(X_all, 0, 1).reshape(M, (1 + copies) * N, T, dX),
-            jnp.moveaxis(use_all, 0, 1).reshape(M, (1 + copies) * N, T))
+    return _fold(X_all), _fold(jnp.broadcast_to(use[None], (1 + copies,) + use.shape))
+
+
+def _fold(a: jax.Array) -> jax.Array:
+    """[B, M, N, ...] -> [M, B N, ...]: B sets of rollouts per condition as one, set by set."""
+    return jnp.moveaxis(a, 0, 1).reshape(a.shape[1], a.shape[0] * a.shape[2], *a.shape[3:])
 
 
 @functools.partial(jax.jit, static_argnames=("config", "observe"))
@@ -229,12 +231,9 @@ def with_buffer(buf: SampleBuffer, X: jax.Array, keep: jax.Array) -> tuple[jax.A
     if buf.X.shape[1:] != X.shape:
         raise ValueError(f"the sample buffer holds [M, N, T, dX] = {list(buf.X.shape[1:])} per iteration, "
                          f"this iteration's samples are {list(X.shape)}")
-    M, N = X.shape[:2]
     X_all = jnp.concatenate([X[None], buf.X], axis=0)  # [B, M, N, T, dX]
     use_all = jnp.concatenate([keep[None], buf.ok], axis=0)  # [B, M, N, T]
-    B = X_all.shape[0]
-    return (jnp.moveaxis(X_all, 0, 1).reshape(M, B * N, *X.shape[2:]),
-            jnp.moveaxis(use_all, 0, 1).reshape(M, B * N, X.shape[2]))
+    return _fold(X_all), _fold(use_all)
 
 
 def push_buffer(buf: SampleBuffer, X: jax.Array, keep: jax.Array) -> SampleBuffer:
