@@ -54,10 +54,11 @@ compare: $(COMPARE)/.installed
 $(SB3_JSON): | $(COMPARE)/.installed
 	$(COMPARE)/bin/python benchmarks/trpo_vs_sb3.py --write $(SB3_JSON)
 
-$(COMPARE)/.installed: pyproject.toml
+## The library's own dependencies at the lock's versions; torch and sb3-contrib are pinned in pyproject.toml.
+$(COMPARE)/.installed: pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(COMPARE)
 	$(COMPARE)/bin/pip install --quiet --upgrade pip
-	$(COMPARE)/bin/pip install --quiet -e '.[compare]'
+	$(COMPARE)/bin/pip install --quiet -c requirements.lock -e '.[compare]'
 	touch $@
 
 clean:
