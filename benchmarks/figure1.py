@@ -169,7 +169,7 @@ def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = Fals
     missing = sorted({f"{k[0]}/{k[1]}" for r in results if r["status"] != "done" for k in [r["key"]]})
     page = bench.page(spec, results, img_dir, "img")
     page[0] = "# Paper 3, Figure 1: linear-Gaussian controllers against the baselines"
-    page[2:2] = [f"`policysearch bench benchmarks/specs/paper3-figure1.toml` (or `python benchmarks/figure1.py`). "
+    page[2:2] = ["`policysearch bench benchmarks/specs/paper3-figure1.toml` (or `python benchmarks/figure1.py`). "
                  "`samples` counts the rollouts of every training condition together; the thresholds are the SPEC's "
                  "(peg inserted within 0.1, octopus within 0.05, swimmer past 0.5 m). iLQG draws no samples: its "
                  "line is its final plan. PILCO runs on the swimmer and the 2D pegs only, to its own smaller budget (an "

@@ -1,6 +1,5 @@
 """Analytic checks of the KL-constrained LQR (policysearch.lqr)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -276,7 +276,6 @@ def kl_constrained_update(
     """
     dX = dyn.F.shape[1]
     lo_b, hi_b = jnp.log(cfg.min_eta), jnp.log(cfg.max_eta)
-    log_eps = jnp.log(epsilon)
 
     def evaluate(eta):
         eta, bw = _solve_pd(cost, dyn, prev, eta, cfg, agreement)
