@@ -10,7 +10,9 @@ its simulator steps. The finite differences behind each linearization are report
 
     python benchmarks/gps_known_walker.py [--iterations 10] [--seeds 0 1 2] [--write PATH]
 
-Runs go to runs/gps-known-walker/ALGO-sSEED (finished ones are reused).
+Runs go to runs/gps-known-walker/ALGO-sSEED (finished ones are reused), except `gps`'s: those are
+the results page's walker runs (--page-runs, runs/results/walker-v0-gps-sSEED, the same setting),
+read up to --iterations, or made there when missing.
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ ALGOS = ("gps", "mdgps", "gps-known")
 HEADING = "## Walker: gps-known against gps and mdgps"
 
 
-def run(algo: str, seed: int, iterations: int, runs: Path) -> list[dict]:
+def run(algo: str, seed: int, iterations: int, runs: Path, page_runs: Path, console: Console) -> list[dict]:
+    if algo == "gps":  # the results page's walker run (mdgps is not run there: it falls, results.WALKER_MDGPS)
+        return results.run_job(page_runs, "walker", algo, seed, iterations, console)
     out = runs / f"{algo}-s{seed}"
     train(TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
                       algo_config=results.algo_config("walker", algo)), console=Console(file=io.StringIO()))
@@ -50,9 +54,10 @@ def summary(rows: list[dict]) -> dict:
             "wall s": float(last["wall_s"])}
 
 
-def part(iterations: int, seeds: list[int], runs: Path, console: Console) -> list[str]:
+def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_runs: Path | None = None) -> list[str]:
     """Trains (or reuses) the runs; prints the table and returns the page's section."""
-    results = {a: [summary(run(a, s, iterations, runs)) for s in seeds] for a in ALGOS}
+    page_runs = ROOT / "runs" / "results" if page_runs is None else page_runs
+    results = {a: [summary(run(a, s, iterations, runs, page_runs, console)) for s in seeds] for a in ALGOS}
     cols = list(next(iter(results.values()))[0])
     table = Table(title=f"walker, {iterations} iterations, seeds {seeds} (median over seeds)")
     table.add_column("algorithm")
@@ -69,7 +74,8 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console) -> lis
              f"`python benchmarks/gps_known_walker.py --iterations {iterations} --seeds "
              f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, each "
              "algorithm with the walker's settings of the results page (`benchmarks/results.py`, its heading "
-             "above); the last iteration, median over seeds. Simulator steps are the sampled steps plus "
+             "above); the last iteration, median over seeds. `gps`'s runs are the walker section's, read at "
+             f"iteration {iterations} (its wall time is theirs). Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
              "network's mean-action rollouts that did not fall (nan: all fell).", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
@@ -81,10 +87,12 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, default=10)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "gps-known-walker")
+    p.add_argument("--page-runs", type=Path, default=ROOT / "runs" / "results",
+                   help="the results page's runs, where gps's are read (or made)")
     p.add_argument("--write", metavar="PATH")
     args = p.parse_args(argv)
     console = Console()
-    lines = part(args.iterations, args.seeds, args.runs, console)
+    lines = part(args.iterations, args.seeds, args.runs, console, args.page_runs)
     if args.write:
         replace_section(Path(args.write), lines, HEADING)
         console.print(f"wrote its section of {args.write}")
