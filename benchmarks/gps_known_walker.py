@@ -12,7 +12,8 @@ its simulator steps. The finite differences behind each linearization are report
 
 Runs go to runs/gps-known-walker/ALGO-sSEED (finished ones are reused), except `gps`'s: those are
 the results page's walker runs (--page-runs, runs/results/walker-v0-gps-sSEED, the same setting),
-read up to --iterations, or made there when missing.
+read up to --iterations, or made there when missing. Each job's config.json and metrics.csv are
+kept in docs/data/ (benchmarks/_archive.py), which a fresh checkout reads instead of training.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+import _archive
 import results
 from _page import replace_section
 
@@ -39,9 +41,15 @@ def run(algo: str, seed: int, iterations: int, runs: Path, page_runs: Path, cons
     if algo == "gps":  # the results page's walker run (mdgps is not run there: it falls, results.WALKER_MDGPS)
         return results.run_job(page_runs, "walker", algo, seed, iterations, console)
     out = runs / f"{algo}-s{seed}"
-    train(TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
-                      algo_config=results.algo_config("walker", algo)), console=Console(file=io.StringIO()))
-    return read_metrics(out / "metrics.csv")[:iterations]
+    cfg = TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
+                      algo_config=results.algo_config("walker", algo))
+    copy = _archive.DATA / "gps-known-walker" / out.name
+    rows = _archive.kept_rows(cfg, copy, iterations)
+    if rows is None:
+        train(cfg, console=Console(file=io.StringIO()))
+        _archive.keep(out, copy)
+        rows = read_metrics(out / "metrics.csv")[:iterations]
+    return rows
 
 
 def summary(rows: list[dict]) -> dict:

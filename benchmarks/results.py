@@ -37,9 +37,11 @@ from pathlib import Path
 
 from rich.console import Console
 
+import _archive
 from _page import emit
 
 import policysearch  # noqa: F401  (float64, thread defaults)
+from policysearch import checkpoint
 from policysearch.errors import InputError
 from policysearch.run import TrainConfig, read_metrics, train
 from policysearch.sampler import LockstepSampler
@@ -201,22 +203,32 @@ def settings_flags(spec: TaskSpec, algo: str) -> str:
                     else f"--{algo}.{k.replace('_', '-')} {v}" for k, v in dotted.items())
 
 
-def run_job(runs: Path, task: str, algo: str, seed: int, iterations: int, console: Console) -> list[dict]:
+def run_job(runs: Path, task: str, algo: str, seed: int, iterations: int, console: Console,
+            kept: Path | None = _archive.DATA / "results") -> list[dict]:
     """Trains, resumes or (when it is done) only checks one job; returns its metrics rows. A
     finished run goes through `train` too, so that one made with other settings (e.g. older
-    defaults) is refused by name, never reused."""
+    defaults) is refused by name, never reused. A job with no run directory under `runs` is read
+    from the repository's copy of its data under `kept` (benchmarks/_archive.py) when that holds
+    it with the same settings, and every job trained is copied there (kept=None: neither)."""
     out = run_dir(runs, task, algo, seed)
-    metrics = out / "metrics.csv"
-    done = len(read_metrics(metrics)) if metrics.is_file() else 0
-    t0 = time.perf_counter()
+    name, options = task_of(task)
+    cfg = TrainConfig(task=name, task_options=options, algo=algo, iterations=iterations, seed=seed, out=out,
+                      algo_config=algo_config(task, algo))
+    copy = None if kept is None else kept / out.relative_to(runs)
     try:
-        name, options = task_of(task)
-        train(TrainConfig(task=name, task_options=options, algo=algo, iterations=max(iterations, done), seed=seed,
-                          out=out, algo_config=algo_config(task, algo)), console=Console(file=io.StringIO()))
+        rows = None if copy is None else _archive.kept_rows(cfg, copy, iterations)
+        if rows is not None:
+            return rows
+        metrics = out / "metrics.csv"
+        done = len(read_metrics(metrics)) if metrics.is_file() else 0
+        t0 = time.perf_counter()
+        train(dataclasses.replace(cfg, iterations=max(iterations, done)), console=Console(file=io.StringIO()))
     except InputError as e:
         raise SystemExit(f"results: {task} {algo} seed {seed}: {e}; delete {out} to run it again") from None
     if done < iterations:
         console.print(f"{task} {algo} seed {seed}: {iterations} iterations in {time.perf_counter() - t0:.0f} s")
+    if copy is not None:
+        _archive.keep(out, copy)
     return read_metrics(metrics)[:iterations]
 
 
@@ -625,11 +637,17 @@ def _test_gif(task: str, results: dict, args, img_dir: Path) -> str:
                 for seed, rows in zip(args.seeds, runs_rows)))
     metric, algo, seed = best
     gif = img_dir / f"results-{task}-test.gif"
-    render(RenderConfig(out=gif, run=run_dir(args.runs, task, algo, seed), conditions="test", width=100, height=75),
-           console=Console(file=io.StringIO()))
+    run = run_dir(args.runs, task, algo, seed)
+    rendered = checkpoint.exists(run / "checkpoint")
+    if rendered:
+        render(RenderConfig(out=gif, run=run, conditions="test", width=100, height=75), console=Console(file=io.StringIO()))
+    elif not gif.exists():  # its rows came from docs/data, which keeps no network
+        return (f"No GIF: {algo} seed {seed}'s run, the closest to the test slots, was read from docs/data; "
+                f"rendering its network needs its run directory ({run}).")
     return (f"![{task} test slots]({Path('img') / gif.name}) The network of {algo} seed {seed} after its last "
             f"iteration on the four test slots it never trained on (mean distance {metric:.3g}; `policysearch render "
-            f"--run ... --conditions test`).")
+            f"--run ... --conditions test`"
+            + (")." if rendered else "; the GIF of an earlier regeneration: this run's rows were read from docs/data)."))
 
 
 TRPO_STEPS = 1_000_000  # issue 10: the return at 1M environment steps

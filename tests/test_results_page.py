@@ -111,7 +111,35 @@ def test_a_run_made_with_other_settings_is_refused_not_reused(tmp_path):
     train(TrainConfig(task="pointmass", algo="mdgps", iterations=1, seed=0, out=out, algo_config=other),
           console=Console(quiet=True))
     with pytest.raises(SystemExit, match="different configuration.*delete"):
-        results.run_job(tmp_path, "pointmass", "mdgps", 0, 1, Console(quiet=True))
+        results.run_job(tmp_path, "pointmass", "mdgps", 0, 1, Console(quiet=True), kept=tmp_path / "kept")
+
+
+def test_a_job_s_data_kept_in_the_repository_stands_in_for_its_missing_run_directory(tmp_path, monkeypatch):
+    """run_job copies a trained job's config.json and metrics.csv into the kept data; with the
+    run directory gone it reads them back instead of training, but only for the same settings
+    and as many iterations (otherwise it trains)."""
+    import shutil
+
+    from rich.console import Console
+
+    runs, kept = tmp_path / "runs", tmp_path / "data"
+    trained = []
+    real_train = results.train
+    monkeypatch.setattr(results, "train", lambda cfg, console: trained.append(cfg.iterations) or real_train(cfg, console))
+    first = results.run_job(runs, "pointmass", "lqr", 0, 2, Console(quiet=True), kept=kept)
+    copy = kept / "pointmass-v0-lqr-s0"
+    assert trained == [2] and (copy / "metrics.csv").is_file() and (copy / "config.json").is_file()
+    assert not (copy / "checkpoint.npz").exists()  # the data only
+    shutil.rmtree(runs)
+    assert results.run_job(runs, "pointmass", "lqr", 0, 2, Console(quiet=True), kept=kept) == first
+    assert results.run_job(runs, "pointmass", "lqr", 0, 1, Console(quiet=True), kept=kept) == first[:1]
+    assert trained == [2] and not runs.exists()  # read, not trained
+    results.run_job(runs, "pointmass", "lqr", 0, 3, Console(quiet=True), kept=kept)  # more than is kept
+    assert trained == [2, 3]
+    shutil.rmtree(runs)
+    monkeypatch.setitem(results.SPECS, "pointmass", results.TaskSpec(2, 10, "", algos={"lqr": {"kl_step": 0.5}}))
+    results.run_job(runs, "pointmass", "lqr", 0, 2, Console(quiet=True), kept=kept)  # other settings: trained
+    assert trained == [2, 3, 2]
 
 
 def test_a_section_with_task_options_runs_them_in_its_own_directories(tmp_path):

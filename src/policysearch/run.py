@@ -39,7 +39,7 @@ from policysearch.plotting import plot_learning_curve
 from policysearch.sampler import episode_metric, make_sampler
 
 __all__ = ["TrainConfig", "RenderConfig", "RunError", "train", "preflight", "render", "read_metrics",
-           "metric_columns_equal", "config_from_dict", "resolved_config", "COLUMNS"]
+           "metric_columns_equal", "config_from_dict", "resolved_config", "config_differences", "COLUMNS"]
 
 COLUMNS = ("iteration", "samples", "env_steps", "wall_s")
 """The runner's leading columns of metrics.csv; the algorithm's columns follow."""
@@ -146,6 +146,18 @@ def _differences(saved: dict, new: dict, prefix: str = "", defaults: dict | None
         elif a != b:
             out.append(f"{prefix}{k}: {a} -> {b}")
     return out
+
+
+def config_differences(cfg: TrainConfig, saved: dict, task=None) -> list[str]:
+    """'key: old -> new' for every setting in which `cfg` differs from a run's saved
+    config.json (`saved`), as resuming compares them: the length, path and typed task options
+    aside, and a setting the saved config lacks being no difference while `cfg` holds its
+    default. [] when `cfg` would continue that run. `task`: `cfg`'s task, when already made."""
+    task = preflight(cfg)[1] if task is None else task
+    section = algos.entry(cfg.algo).section
+    defaults = {section: resolved_config(dataclasses.replace(cfg, algo_config=None), task)[section],
+                "task_config": _task_defaults(cfg.task)}
+    return _differences(saved, resolved_config(cfg, task), defaults=defaults)
 
 
 def read_metrics(path: Path) -> list[dict]:
@@ -309,10 +321,7 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
     wall = 0.0
     if cfg.resume and checkpoint.exists(ckpt):
         saved = _read_config(out / "config.json", "resume from")
-        section = algos.entry(cfg.algo).section
-        defaults = {section: resolved_config(dataclasses.replace(cfg, algo_config=None), task)[section],
-                    "task_config": _task_defaults(cfg.task)}
-        diff = _differences(saved, resolved, defaults=defaults)
+        diff = config_differences(cfg, saved, task)
         if diff:
             was, now = str(saved.get("task", "")), str(resolved.get("task", ""))
             if was != now and tasks.unversioned(was) == tasks.unversioned(now):  # a newer version of its task

@@ -1,0 +1,54 @@
+"""The data behind the results page, kept in the repository.
+
+A run directory under runs/ holds a checkpoint of megabytes and is not committed; what the page
+is drawn from is only each job's config.json and metrics.csv (kilobytes). `keep` copies those
+two files of a job into docs/data/ (the same layout as its run directory), and `kept_rows` gives
+a job's rows back from there when its run directory is gone (a fresh checkout, another
+machine), after checking that the job's settings are the kept run's, as resuming would
+(`policysearch.run.config_differences`). So a section of the page can be redrawn, or one
+algorithm's runs redone, without training the others again. A job with a checkpoint is always
+trained or resumed as usual: the run directory wins over the archive.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from policysearch import checkpoint
+from policysearch.run import TrainConfig, config_differences, read_metrics
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "docs" / "data"
+FILES = ("config.json", "metrics.csv")
+
+
+def keep(out: Path, kept: Path) -> None:
+    """Copies a finished job's config.json and metrics.csv from its run directory `out` into
+    `kept` (made when missing); a job without both files is left alone."""
+    if all((out / f).is_file() for f in FILES):
+        kept.mkdir(parents=True, exist_ok=True)
+        for f in FILES:
+            shutil.copyfile(out / f, kept / f)
+
+
+def kept_rows(cfg: TrainConfig, kept: Path, iterations: int) -> list[dict] | None:
+    """The first `iterations` metrics rows of the job `cfg` kept in `kept`, or None when it
+    is not there: its run directory holds a checkpoint (train it instead), nothing is kept,
+    the kept config.json is not JSON, the kept run has fewer rows, or its settings differ
+    from `cfg`'s.
+
+    Raises:
+      RunDirError: a kept metrics.csv that cannot be read.
+    """
+    if checkpoint.exists(Path(cfg.out) / "checkpoint") or not all((kept / f).is_file() for f in FILES):
+        return None
+    try:
+        saved = json.loads((kept / "config.json").read_text())
+    except ValueError:
+        return None
+    rows = read_metrics(kept / "metrics.csv")
+    if len(rows) < iterations or config_differences(cfg, saved):
+        return None
+    return rows[:iterations]
