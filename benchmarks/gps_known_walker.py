@@ -65,7 +65,8 @@ def summary(rows: list[dict]) -> dict:
 def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_runs: Path | None = None) -> list[str]:
     """Trains (or reuses) the runs; prints the table and returns the page's section."""
     page_runs = ROOT / "runs" / "results" if page_runs is None else page_runs
-    results = {a: [summary(run(a, s, iterations, runs, page_runs, console)) for s in seeds] for a in ALGOS}
+    runs_rows = {a: [run(a, s, iterations, runs, page_runs, console) for s in seeds] for a in ALGOS}
+    results = {a: [summary(rows) for rows in per_seed] for a, per_seed in runs_rows.items()}
     cols = list(next(iter(results.values()))[0])
     table = Table(title=f"walker, {iterations} iterations, seeds {seeds} (median over seeds)")
     table.add_column("algorithm")
@@ -87,7 +88,35 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_r
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
              "network's mean-action rollouts that did not fall (nan: all fell).", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    return lines + ["| " + " | ".join(r) + " |" for r in rows] + [""]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows] + [""] + [per_seed_text(runs_rows, seeds), ""]
+
+
+def standing(row: dict) -> int:
+    """The network's mean-action rollouts that stood, of its 2 training and 2 test conditions."""
+    return round(4 - 2 * (float(row["policy/train_fell"]) + float(row["policy/test_fell"])))
+
+
+def per_seed_text(runs_rows: dict[str, list[list[dict]]], seeds: list[int]) -> str:
+    """Per algorithm: the network's standing rollouts per seed at the last iteration, the most
+    in any iteration and the first iteration any stood, and the controllers' worst share of
+    falls over the run."""
+    parts = []
+    for algo, per_seed in runs_rows.items():
+        last = ", ".join(str(standing(rows[-1])) for rows in per_seed)
+        most = max(standing(r) for rows in per_seed for r in rows)
+        first = [next((r["iteration"] for r in rows if standing(r) > 0), "never") for rows in per_seed]
+        worst = max(float(r.get("extra/fell") or "nan") for rows in per_seed for r in rows)
+        when = (f"at most {most} in any iteration; first standing at iteration {', '.join(first)}" if most
+                else "none in any iteration")
+        parts.append(f"`{algo}` {last} of 4 ({when}), its controllers falling on at most {worst:.0%} of their "
+                     "rollouts in an iteration")
+    return (f"Per seed ({', '.join(map(str, seeds))}), the network's mean-action rollouts standing at the last "
+            "iteration: " + "; ".join(parts) + ". `gps`'s network needs more iterations (the walker section above "
+            "runs 30). `gps-known`'s controllers keep walking where its network does not: the known model's linear "
+            "dynamics predict a state spread that explodes along the gait (1e8 at the horizon against the rollouts' "
+            "115), so the C-step's KL estimate is meaningless (docs/design.md, \"Why the known model fails on the "
+            "walker\"; `python benchmarks/walker_model_spread.py`). `mdgps`'s controllers fall from iteration 2 "
+            "(docs/design.md, \"`mdgps` with the walker setting\").")
 
 
 def main(argv=None) -> None:

@@ -486,3 +486,19 @@ def test_one_counting_rule_for_the_headline_and_the_claims():
     count, task_met = results.tally(rows)
     assert count == "**Targets met: 2 of 4 lines; 2 of 3 targets by at least one of the algorithms.**"
     assert task_met == {"peg2d": {"gps": False, "mdgps": False}, "walker": {"gps": True}}
+
+
+def test_the_gps_known_walker_text_counts_standing_rollouts_per_seed():
+    import gps_known_walker
+
+    def row(i, train_fell, test_fell, fell):
+        return {"iteration": str(i), "policy/train_fell": str(train_fell), "policy/test_fell": str(test_fell),
+                "extra/fell": str(fell)}
+
+    assert gps_known_walker.standing(row(1, 0.5, 0.0, 0.0)) == 3  # 1 of 2 training and 2 of 2 test conditions
+    runs_rows = {"gps": [[row(1, 1, 1, 0.0), row(2, 0.5, 1, 0.1)], [row(1, 1, 1, 0.0), row(2, 1, 1, 0.0)]],
+                 "mdgps": [[row(1, 1, 1, 0.0), row(2, 1, 1, 1.0)]] * 2}
+    text = gps_known_walker.per_seed_text(runs_rows, [0, 1])
+    assert "`gps` 1, 0 of 4 (at most 1 in any iteration; first standing at iteration 2, never)" in text
+    assert "falling on at most 10%" in text
+    assert "`mdgps` 0, 0 of 4 (none in any iteration), its controllers falling on at most 100%" in text
