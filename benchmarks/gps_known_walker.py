@@ -83,8 +83,10 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_r
              f"`python benchmarks/gps_known_walker.py --iterations {iterations} --seeds "
              f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, each "
              "algorithm with the walker's settings of the results page (`benchmarks/results.py`, its heading "
-             "above); the last iteration, median over seeds. `gps`'s runs are the walker section's, read at "
-             f"iteration {iterations} (its wall time is theirs). Simulator steps are the sampled steps plus "
+             "above); the last iteration, median over seeds. `gps`'s runs are the walker section's jobs (its setting and "
+             f"its run directories, runs/results), read at iteration {iterations} (its wall time is theirs); where "
+             "that section's runs were made on another machine, the digits can differ (docs/design.md, "
+             "\"Reproducibility across machines\"). Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
              "network's mean-action rollouts that did not fall (nan: all fell).", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
