@@ -88,7 +88,8 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_r
              "that section's runs were made on another machine, the digits can differ (docs/design.md, "
              "\"Reproducibility across machines\"). Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
-             "network's mean-action rollouts that did not fall (nan: all fell).", "",
+             "network's mean-action rollouts that did not fall (nan: all fell). `wall s` is as each job ran, "
+             "perhaps beside other jobs on the same cores.", "",
              "| algorithm | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     return lines + ["| " + " | ".join(r) + " |" for r in rows] + [""] + [per_seed_text(runs_rows, seeds), ""]
 
