@@ -26,11 +26,18 @@ FILES = ("config.json", "metrics.csv")
 
 def keep(out: Path, kept: Path) -> None:
     """Copies a finished job's config.json and metrics.csv from its run directory `out` into
-    `kept` (made when missing); a job without both files is left alone."""
-    if all((out / f).is_file() for f in FILES):
-        kept.mkdir(parents=True, exist_ok=True)
-        for f in FILES:
-            shutil.copyfile(out / f, kept / f)
+    `kept` (made when missing); a job without both files is left alone. The config's `out`
+    is written relative to the repository where it lies inside it (no machine's path in the
+    kept data; resuming ignores `out`)."""
+    if not all((out / f).is_file() for f in FILES):
+        return
+    kept.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(out / "metrics.csv", kept / "metrics.csv")
+    config = json.loads((out / "config.json").read_text())
+    where = Path(str(config.get("out", ""))).resolve()
+    if where.is_relative_to(ROOT):
+        config["out"] = str(where.relative_to(ROOT))
+    (kept / "config.json").write_text(json.dumps(config, indent=2) + "\n")
 
 
 def kept_rows(cfg: TrainConfig, kept: Path, iterations: int) -> list[dict] | None:
