@@ -12,12 +12,16 @@ trained or resumed as usual: the run directory wins over the archive.
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import json
 import shutil
 from pathlib import Path
 
+from rich.console import Console
+
 from policysearch import checkpoint
-from policysearch.run import TrainConfig, config_differences, read_metrics
+from policysearch.run import TrainConfig, config_differences, read_metrics, train
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "docs" / "data"
@@ -59,3 +63,23 @@ def kept_rows(cfg: TrainConfig, kept: Path, iterations: int) -> list[dict] | Non
     if len(rows) < iterations or config_differences(cfg, saved):
         return None
     return rows[:iterations]
+
+
+def rows_of(cfg: TrainConfig, kept: Path | None, iterations: int) -> tuple[list[dict], bool]:
+    """The first `iterations` metrics rows of the job `cfg` and whether it was trained: read
+    from `kept` when it holds the job (`kept_rows`), or else trained (resumed, never
+    shortened: a longer run is read at `iterations`) and then kept there (kept=None:
+    trained only, nothing kept).
+
+    Raises:
+      InputError: from `train` (e.g. a run directory made with other settings).
+    """
+    rows = None if kept is None else kept_rows(cfg, kept, iterations)
+    if rows is not None:
+        return rows, False
+    metrics = Path(cfg.out) / "metrics.csv"
+    done = len(read_metrics(metrics)) if metrics.is_file() else 0
+    train(dataclasses.replace(cfg, iterations=max(iterations, done)), console=Console(file=io.StringIO()))
+    if kept is not None:
+        keep(Path(cfg.out), kept)
+    return read_metrics(metrics)[:iterations], done < iterations

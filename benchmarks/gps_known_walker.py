@@ -19,7 +19,6 @@ kept in docs/data/ (benchmarks/_archive.py), which a fresh checkout reads instea
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ import _archive
 import results
 from _page import replace_section
 
-from policysearch.run import TrainConfig, read_metrics, train
+from policysearch.run import TrainConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 ALGOS = ("gps", "mdgps", "gps-known")
@@ -43,13 +42,7 @@ def run(algo: str, seed: int, iterations: int, runs: Path, page_runs: Path, cons
     out = runs / f"{algo}-s{seed}"
     cfg = TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
                       algo_config=results.algo_config("walker", algo))
-    copy = _archive.DATA / "gps-known-walker" / out.name
-    rows = _archive.kept_rows(cfg, copy, iterations)
-    if rows is None:
-        train(cfg, console=Console(file=io.StringIO()))
-        _archive.keep(out, copy)
-        rows = read_metrics(out / "metrics.csv")[:iterations]
-    return rows
+    return _archive.rows_of(cfg, _archive.DATA / "gps-known-walker" / out.name, iterations)[0]
 
 
 def summary(rows: list[dict]) -> dict:

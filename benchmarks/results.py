@@ -43,7 +43,7 @@ from _page import emit
 import policysearch  # noqa: F401  (float64, thread defaults)
 from policysearch import checkpoint
 from policysearch.errors import InputError
-from policysearch.run import TrainConfig, read_metrics, train
+from policysearch.run import TrainConfig
 from policysearch.sampler import LockstepSampler
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -214,22 +214,14 @@ def run_job(runs: Path, task: str, algo: str, seed: int, iterations: int, consol
     name, options = task_of(task)
     cfg = TrainConfig(task=name, task_options=options, algo=algo, iterations=iterations, seed=seed, out=out,
                       algo_config=algo_config(task, algo))
-    copy = None if kept is None else kept / out.relative_to(runs)
+    t0 = time.perf_counter()
     try:
-        rows = None if copy is None else _archive.kept_rows(cfg, copy, iterations)
-        if rows is not None:
-            return rows
-        metrics = out / "metrics.csv"
-        done = len(read_metrics(metrics)) if metrics.is_file() else 0
-        t0 = time.perf_counter()
-        train(dataclasses.replace(cfg, iterations=max(iterations, done)), console=Console(file=io.StringIO()))
+        rows, trained = _archive.rows_of(cfg, None if kept is None else kept / out.relative_to(runs), iterations)
     except InputError as e:
         raise SystemExit(f"results: {task} {algo} seed {seed}: {e}; delete {out} to run it again") from None
-    if done < iterations:
+    if trained:
         console.print(f"{task} {algo} seed {seed}: {iterations} iterations in {time.perf_counter() - t0:.0f} s")
-    if copy is not None:
-        _archive.keep(out, copy)
-    return read_metrics(metrics)[:iterations]
+    return rows
 
 
 def _per_condition(row: dict, split: str) -> list[float]:

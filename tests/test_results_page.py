@@ -120,12 +120,13 @@ def test_a_job_s_data_kept_in_the_repository_stands_in_for_its_missing_run_direc
     and as many iterations (otherwise it trains)."""
     import shutil
 
+    import _archive
     from rich.console import Console
 
     runs, kept = tmp_path / "runs", tmp_path / "data"
     trained = []
-    real_train = results.train
-    monkeypatch.setattr(results, "train", lambda cfg, console: trained.append(cfg.iterations) or real_train(cfg, console))
+    real_train = _archive.train
+    monkeypatch.setattr(_archive, "train", lambda cfg, console: trained.append(cfg.iterations) or real_train(cfg, console))
     first = results.run_job(runs, "pointmass", "lqr", 0, 2, Console(quiet=True), kept=kept)
     copy = kept / "pointmass-v0-lqr-s0"
     assert trained == [2] and (copy / "metrics.csv").is_file() and (copy / "config.json").is_file()
