@@ -299,7 +299,6 @@ def test_flags_of_another_algorithm_are_refused(tmp_path):
 def test_the_sample_buffer_keeps_the_last_iterations_newest_first_and_feeds_the_fit():
     """policy_buffer B: the fit sees this iteration's samples and the B - 1 before (an empty slot
     or an unusable condition weighs 0); with B = 1 it is this iteration's alone."""
-
     M, N, T, dX = 2, 3, 4, 5
     batches = [jnp.full((M, N, T, dX), float(i)) for i in range(4)]
     buf = guided.init_buffer(3, M, N, T, dX)
