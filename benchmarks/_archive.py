@@ -1,68 +1,43 @@
-"""The data behind the results page, kept in the repository.
+"""The data behind the results page, kept in the repository (docs/data/).
 
 A run directory under runs/ holds a checkpoint of megabytes and is not committed; what the page
-is drawn from is only each job's config.json and metrics.csv (kilobytes). `keep` copies those
-two files of a job into docs/data/ (the same layout as its run directory), and `kept_rows` gives
-a job's rows back from there when its run directory is gone (a fresh checkout, another
-machine), after checking that the job's settings are the kept run's, as resuming would
-(`policysearch.run.config_differences`). So a section of the page can be redrawn, or one
-algorithm's runs redone, without training the others again. A job with a checkpoint is always
-trained or resumed as usual: the run directory wins over the archive.
+is drawn from is only each job's config.json and metrics.csv (kilobytes). `policysearch.archive`
+copies those two files of a job into docs/data/ (the same layout as its run directory) and
+gives a job's rows back from there when its run directory is gone (a fresh checkout, another
+machine), after checking that the job's settings are the kept run's, as resuming would. So a
+section of the page can be redrawn, or one algorithm's runs redone, without training the others
+again. A job with a checkpoint is always trained or resumed as usual: the run directory wins.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import io
-import json
-import shutil
 from pathlib import Path
 
 from rich.console import Console
 
-from policysearch import checkpoint
-from policysearch.run import TrainConfig, config_differences, read_metrics, train
+from policysearch import archive
+from policysearch.run import TrainConfig, read_metrics, train
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "docs" / "data"
-FILES = ("config.json", "metrics.csv")
 
 
 def keep(out: Path, kept: Path) -> None:
-    """Copies a finished job's config.json and metrics.csv from its run directory `out` into
-    `kept` (made when missing); a job without both files is left alone. The config's `out`
-    is written relative to the repository where it lies inside it (no machine's path in the
-    kept data; resuming ignores `out`)."""
-    if not all((out / f).is_file() for f in FILES):
-        return
-    kept.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(out / "metrics.csv", kept / "metrics.csv")
-    config = json.loads((out / "config.json").read_text())
-    where = Path(str(config.get("out", ""))).resolve()
-    if where.is_relative_to(ROOT):
-        config["out"] = str(where.relative_to(ROOT))
-    (kept / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    """archive.keep, with the config's `out` written relative to the repository."""
+    archive.keep(out, kept, ROOT)
 
 
 def kept_rows(cfg: TrainConfig, kept: Path, iterations: int) -> list[dict] | None:
     """The first `iterations` metrics rows of the job `cfg` kept in `kept`, or None when it
-    is not there: its run directory holds a checkpoint (train it instead), nothing is kept,
-    the kept config.json is not JSON, the kept run has fewer rows, or its settings differ
-    from `cfg`'s.
+    is not there with those settings and that many rows (`archive.kept_rows`).
 
     Raises:
       RunDirError: a kept metrics.csv that cannot be read.
     """
-    if checkpoint.exists(Path(cfg.out) / "checkpoint") or not all((kept / f).is_file() for f in FILES):
-        return None
-    try:
-        saved = json.loads((kept / "config.json").read_text())
-    except ValueError:
-        return None
-    rows = read_metrics(kept / "metrics.csv")
-    if len(rows) < iterations or config_differences(cfg, saved):
-        return None
-    return rows[:iterations]
+    rows = archive.kept_rows(cfg, kept, lambda rows: len(rows) >= iterations)
+    return None if rows is None else rows[:iterations]
 
 
 def rows_of(cfg: TrainConfig, kept: Path | None, iterations: int) -> tuple[list[dict], bool]:

@@ -5,8 +5,10 @@ known model, on linear-Gaussian controllers), its page, and the paper's claims j
     python benchmarks/figure1.py [--runs runs/bench] [--write docs/figure1.md] [--finished-only]
 
 It runs (or reuses: a finished job is read) the SPEC's jobs through `policysearch.bench`, in
-this process; `policysearch bench benchmarks/specs/paper3-figure1.toml --out runs/bench` makes
-the same runs on Ray. `make results` puts this part into docs/results.md.
+this process, and keeps each job's config.json and metrics.csv in docs/data/bench: a job whose
+run directory is gone (a fresh checkout) is read from there. `policysearch bench
+benchmarks/specs/paper3-figure1.toml --out runs/bench --keep docs/data/bench` makes the same
+runs on Ray. `make results` puts this part into docs/results.md.
 """
 
 from __future__ import annotations
@@ -19,11 +21,12 @@ from rich.console import Console
 
 from _page import emit
 
-from policysearch import bench
+from policysearch import archive, bench
 from policysearch.run import read_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure1.toml"
+KEEP = ROOT / "docs" / "data" / "bench"  # the sweeps' kept data (config.json, metrics.csv per job)
 OURS = "lqr-gmm-5"
 BASELINES = ("reps", "reps-pseudo", "cem", "rwr")  # the model-free comparison methods (algorithm names)
 MODEL_BASED = ("pilco",)
@@ -141,24 +144,30 @@ def contradictions(spec, results) -> list[str]:
 
 
 def finished(job: bench.Job) -> dict:
-    """The job's result when its run has its budget (or a planner its iterations), read and
-    not trained; else a result with status "not run" and no rows."""
+    """The job's result when its run has its budget (or a planner its iterations), or else
+    its kept data does (`job.kept`, with the job's settings), read and not trained; else a
+    result with status "not run" and no rows."""
     path = job.out / "metrics.csv"
     rows = read_metrics(path) if path.exists() else []
-    done = bool(rows) and (len(rows) >= job.iterations if job.iterations is not None
-                           else float(rows[-1][job.x]) >= job.budget)
+    kept = False
+    if not job.finished(rows) and job.kept is not None:
+        rows, kept = archive.kept_rows(job.config, job.kept, job.finished) or [], True
+    done = job.finished(rows)
     return {"key": job.key, "status": "done" if done else "not run", "rows": rows if done else [],
-            "error": None, "seconds": 0.0}
+            "error": None, "seconds": 0.0, "kept": kept and done}
 
 
-def sweep_results(spec, runs: Path, console: Console, finished_only: bool) -> list[dict]:
+def sweep_results(spec, runs: Path, console: Console, finished_only: bool, keep: Path | None = KEEP) -> list[dict]:
     """The results of the SPEC's jobs under runs: each job run (or read, when finished) in
-    this process, or with finished_only only read (the unfinished ones "not run")."""
-    job_list = bench.jobs(spec, runs)
+    this process, or with finished_only only read (the unfinished ones "not run"). A job
+    whose run is gone is read from its data kept under `keep` (the repository's docs/data/bench
+    by default) when that is finished with its settings, and a job run here is kept there."""
+    job_list = bench.jobs(spec, runs, keep)
     if finished_only:
         return [finished(job) for job in job_list]
     return bench.execute(job_list, serial=True,
-                         progress=lambda r: console.print(f"{r['key']}: {r['status']} ({r['seconds']:.0f} s)"))
+                         progress=lambda r: console.print(f"{r['key']}: {r['status']}{' (kept)' if r.get('kept') else ''}"
+                                                          f" ({r['seconds']:.0f} s)"))
 
 
 def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = False) -> list[str]:

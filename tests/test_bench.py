@@ -184,6 +184,26 @@ settings = { samples = 5 }
     assert [r["status"] for r in results] == ["done", "done"]
 
 
+def test_kept_data_stands_for_a_finished_job_whose_run_is_gone_and_only_then(tmp_path, monkeypatch):
+    spec = bench.parse_spec(dict(SPEC, budget=10))
+    keep = tmp_path / "kept"
+    first = bench.execute(bench.jobs(spec, tmp_path / "a", keep), serial=True)
+    assert [r["kept"] for r in first] == [False, False]
+    kept = keep / "tiny" / "reacher2d" / "gmm" / "s0"
+    assert sorted(p.name for p in kept.iterdir()) == ["config.json", "metrics.csv"]  # no checkpoint kept
+    calls = []
+    monkeypatch.setattr(bench, "grow", lambda *a, **k: calls.append(a) or [])  # any training is seen
+    again = bench.execute(bench.jobs(spec, tmp_path / "b", keep), serial=True)  # another machine: no runs
+    assert calls == [] and [r["kept"] for r in again] == [True, True]
+    assert [r["rows"] for r in again] == [r["rows"] for r in first]
+    more = bench.execute(bench.jobs(dataclasses.replace(spec, budget=15), tmp_path / "c", keep), serial=True)
+    assert len(calls) == 2 and not any(r["kept"] for r in more)  # a larger budget than kept: trained
+    calls.clear()
+    other = dataclasses.replace(spec.variants[0], config=dataclasses.replace(spec.variants[0].config, kl_step=0.5))
+    bench.execute(bench.jobs(dataclasses.replace(spec, variants=(other,)), tmp_path / "d", keep), serial=True)
+    assert len(calls) == 1  # other settings: trained
+
+
 def test_an_address_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "_ray", lambda: None)
     with pytest.raises(InputError, match=r"needs Ray\. Ray is not installed; install it with: pip install "):

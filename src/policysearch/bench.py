@@ -35,6 +35,13 @@ same command redoes only what is unfinished: a finished run is read, an unfinish
 resumes from its checkpoint. A job that fails is recorded with its error (in the sweep's
 `sweep.log`) and the others go on.
 
+With `--keep DIR` each finished job's config.json and metrics.csv (kilobytes; not the
+checkpoint) are copied to DIR/NAME/TASK/LABEL/sSEED, and a job whose run directory has no
+checkpoint is read from there when the kept run is finished and has the job's settings, as
+resuming compares them (`policysearch.archive`). A directory committed with a project (e.g.
+docs/data/bench) so redraws a sweep's page on a fresh checkout without training, and a
+changed variant's jobs alone are run again.
+
 Jobs run as Ray tasks when Ray is installed (`pip install 'policysearch[ray]'`): on this
 machine by default, or on a cluster with `--address auto` / `ray://HOST:PORT` (the run
 directories must then be on storage every node sees; the metrics come back to the driver
@@ -116,10 +123,18 @@ class Job:
     budget: int
     x: str
     iterations: int | None = None  # run exactly these iterations instead (a planner)
+    kept: Path | None = None  # where its config.json and metrics.csv are kept (read when its run is gone)
 
     @property
     def key(self) -> tuple[str, str, int]:
         return self.task, self.label, self.seed
+
+    def finished(self, rows: list[dict]) -> bool:
+        """Whether a run's metrics rows complete this job: its budget of x reached (a
+        planner: its iterations run)."""
+        if not rows:
+            return False
+        return len(rows) >= self.iterations if self.iterations is not None else float(rows[-1][self.x]) >= self.budget
 
 
 # ----------------------------------------------------------------------------- the SPEC
@@ -307,18 +322,21 @@ def _slug(task: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", task).strip("-")
 
 
-def jobs(spec: Spec, root: Path) -> list[Job]:
-    """Every job of the sweep, in the order task, variant, seed."""
+def jobs(spec: Spec, root: Path, keep: Path | None = None) -> list[Job]:
+    """Every job of the sweep, in the order task, variant, seed; with `keep`, each one's data
+    kept under keep/NAME/TASK/LABEL/sSEED (the layout of its run directory under `root`)."""
     out = []
     for task in spec.tasks:
         for v in spec.variants:
             if v.tasks is not None and task not in v.tasks:
                 continue
             for seed in spec.seeds:
-                run_dir = Path(root) / spec.name / _slug(task) / v.label / f"s{seed}"
+                where = Path(spec.name) / _slug(task) / v.label / f"s{seed}"
+                run_dir = Path(root) / where
                 cfg = TrainConfig(task=task, task_options=spec.task_options.get(task, ()), algo=v.algo,
                                   iterations=1, seed=seed, out=run_dir, algo_config=v.config)
-                out.append(Job(task, v.label, seed, run_dir, cfg, v.budget or spec.budget, spec.x, v.iterations))
+                out.append(Job(task, v.label, seed, run_dir, cfg, v.budget or spec.budget, spec.x, v.iterations,
+                               None if keep is None else Path(keep) / where))
     return out
 
 
@@ -353,17 +371,26 @@ def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | No
 def run_job(job: Job) -> dict:
     """The job's run grown to its budget: iterations are added (the run resumes) by the
     latest iteration's share of `x` until the run has the budget; a finished run is read.
-    Returns {"key", "status": "done" | "failed", "rows" (metrics rows), "error", "seconds"}."""
+    With `job.kept`: a job whose run directory has no checkpoint is read from its kept data
+    when that is finished and has the job's settings (`archive.kept_rows`), and a job run here
+    is kept there once finished (`archive.keep`).
+    Returns {"key", "status": "done" | "failed", "rows" (metrics rows), "error", "seconds",
+    "kept" (read from the kept data)}."""
     import jax
     from rich.console import Console
 
     import policysearch
+    from policysearch import archive
     from policysearch.run import read_metrics, train
 
     policysearch.enable_compilation_cache()
     t0 = time.perf_counter()
     metrics = job.out / "metrics.csv"
     try:
+        rows = None if job.kept is None else archive.kept_rows(job.config, job.kept, job.finished)
+        if rows is not None:
+            return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0,
+                    "kept": True}
         if job.iterations is not None:  # a planner: its iterations, not a budget of samples
             rows = read_metrics(metrics) if metrics.exists() else []
             if len(rows) < job.iterations:
@@ -371,10 +398,14 @@ def run_job(job: Job) -> dict:
                 rows = read_metrics(metrics)
         else:
             rows = grow(job.config, job.budget, job.x)
-        return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0}
+        if job.kept is not None:
+            archive.keep(job.out, job.kept)
+        return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0,
+                "kept": False}
     except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
         last = traceback.format_exception_only(type(e), e)[-1].strip()
-        return {"key": job.key, "status": "failed", "rows": [], "error": last, "seconds": time.perf_counter() - t0}
+        return {"key": job.key, "status": "failed", "rows": [], "error": last, "seconds": time.perf_counter() - t0,
+                "kept": False}
     finally:
         # A worker runs job after job: each one's compiled programs would stay mapped in the
         # process (a few regions each; Linux allows 65,530) and are released here instead.
@@ -386,8 +417,8 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
     settings, with `memory` an iteration's memory here), once per task and variant, before any
     job starts: a SPEC that would fail in every seed of a job fails here instead, naming the
     task and the variant. The memory of a job that has started (its checkpoint exists) was
-    checked when it started and is not checked again, so that a finished sweep redraws its page
-    on a busy machine. With `metric`, also that some job writes that column.
+    checked when it started and is not checked again, nor that of a job whose kept data is
+    there (`Job.kept`), so that a finished sweep redraws its page on a busy machine. With `metric`, also that some job writes that column.
 
     Raises:
       SpecError: naming the SPEC, the task, the variant and what `train` would have said.
@@ -401,7 +432,9 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
             continue
         seen.add(key)
         try:
-            algo, task = preflight(job.config, memory=memory and not (job.out / "checkpoint.npz").is_file())
+            started = (job.out / "checkpoint.npz").is_file() or (job.kept is not None
+                                                                 and (job.kept / "metrics.csv").is_file())
+            algo, task = preflight(job.config, memory=memory and not started)
         except InputError as e:
             raise SpecError(f"{source}: task {job.task}, variant {job.label}: {e}") from None
         columns.update(metrics_columns(algo, job.config.algo_config, task))
@@ -462,7 +495,7 @@ def execute(job_list: list[Job], address: str | None = None, serial: bool = Fals
                 except Exception as e:  # noqa: BLE001 (a worker that died: the job failed)
                     results[i] = {"key": job_list[i].key, "status": "failed", "rows": [],
                                   "error": f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
-                                  "seconds": float("nan")}
+                                  "seconds": float("nan"), "kept": False}
                 progress(results[i])
         return results  # type: ignore[return-value]
     finally:
@@ -607,7 +640,7 @@ def sweep(cfg, console=None) -> list[dict]:
     if cfg.address is not None and ray is None:
         raise InputError(f"--address {cfg.address} needs Ray. {RAY_HINT}")
     spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants), tuple(cfg.seeds))
-    job_list = jobs(spec, cfg.out)
+    job_list = jobs(spec, cfg.out, cfg.keep)
     if not job_list:
         raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(cfg.variants)} on the tasks "
                         f"{' '.join(spec.tasks)}")
@@ -617,6 +650,8 @@ def sweep(cfg, console=None) -> list[dict]:
         raise InputError(f"--write {out} is a directory; give the page's file, e.g. --write {out / 'results.md'}")
     _make_dir(root, f"--out {cfg.out}")  # both checked before any job runs
     _make_dir(out.parent / "img", f"--write {out}")
+    if cfg.keep is not None:
+        _make_dir(Path(cfg.keep), f"--keep {cfg.keep}")
     mode = "in this process" if ray is None else f"as Ray tasks ({cfg.address or 'this machine'})"
     console.print(f"sweep {spec.name}: {len(job_list)} jobs {mode}, into {root}")
     log = root / "sweep.log"
@@ -626,6 +661,7 @@ def sweep(cfg, console=None) -> list[dict]:
         count["n"] += 1
         task, label, seed = result["key"]
         status = result["status"] if result["status"] == "done" else f"FAILED: {result['error']}"
+        status += " (read from --keep)" if result.get("kept") else ""
         line = f"[{count['n']}/{len(job_list)}] {task} {label} seed {seed}: {status} ({result['seconds']:.0f} s)"
         console.print(line)
         with open(log, "a") as f:

@@ -810,6 +810,9 @@ class BenchConfig:
     address: str | None = None  # a Ray cluster ("auto", "ray://HOST:PORT"); default: this machine
     serial: bool = False  # run the jobs one after another in this process, without Ray
     write: Path | None = None  # the results page (default: OUT/NAME/results.md; figures beside it in img/)
+    # copy each finished job's config.json and metrics.csv to KEEP/NAME/TASK/VARIANT/sSEED, and read a job
+    # from there when its run directory has no checkpoint (same settings, budget reached)
+    keep: Path | None = None
     # run and show only these of the SPEC's tasks / variant labels (default: all of them)
     tasks: tuple[str, ...] = ()
     variants: tuple[str, ...] = ()
