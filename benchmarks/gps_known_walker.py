@@ -88,8 +88,8 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_r
 
 
 def standing(row: dict) -> int:
-    """The network's mean-action rollouts that stood, of its 2 training and 2 test conditions."""
-    return round(4 - 2 * (float(row["policy/train_fell"]) + float(row["policy/test_fell"])))
+    """The network's mean-action rollouts that stood, of one per training and test condition."""
+    return results.standing(row)[0]
 
 
 def per_seed_text(runs_rows: dict[str, list[list[dict]]], seeds: list[int]) -> str:
@@ -104,7 +104,7 @@ def per_seed_text(runs_rows: dict[str, list[list[dict]]], seeds: list[int]) -> s
         worst = max(float(r.get("extra/fell") or "nan") for rows in per_seed for r in rows)
         when = (f"at most {most} in any iteration; first standing at iteration {', '.join(first)}" if most
                 else "none in any iteration")
-        parts.append(f"`{algo}` {last} of 4 ({when}), its controllers falling on at most {worst:.0%} of their "
+        parts.append(f"`{algo}` {last} of {results.standing(per_seed[0][-1])[1]} ({when}), its controllers falling on at most {worst:.0%} of their "
                      "rollouts in an iteration")
     return (f"Per seed ({', '.join(map(str, seeds))}), the network's mean-action rollouts standing at the last "
             "iteration: " + "; ".join(parts) + ". `gps`'s network needs more iterations (the walker section above "

@@ -41,7 +41,7 @@ import _archive
 from _page import emit
 
 import policysearch  # noqa: F401  (float64, thread defaults)
-from policysearch import checkpoint
+from policysearch import checkpoint, tasks
 from policysearch.errors import InputError
 from policysearch.run import TrainConfig
 from policysearch.sampler import LockstepSampler
@@ -277,17 +277,17 @@ def target_lines(task: str, runs_rows: list[list[dict]], spec: TaskSpec) -> list
         lines.append((f"distance swum (m) in the {horizon:g} s horizon, best iteration within {spec.budget} samples: "
                       f">= 2.1 (speed = distance / {horizon:g} s)", best, all(b >= 2.1 for b in best)))
     elif kind == "walker":
-        standing, ratio = [], []
+        stood_share, ratio = [], []
         demo = {split: demo_distance(kind, split) for split in ("train", "test")}
         for rows in runs_rows:
             last = rows[-1]
-            fell = [float(last[f"policy/{split}_fell"]) for split in ("train", "test")]
-            standing.append(1.0 - sum(fell) / len(fell))
+            stood, of = standing(last, spec.options)
+            stood_share.append(stood / of)
             walked = {split: float(last[f"policy/{split}_metric"]) for split in ("train", "test")}
             ratios = [w / demo[split] for split, w in walked.items() if w == w]  # nan: every rollout fell
             ratio.append(min(ratios) if ratios else 0.0)
-        lines.append(("last iteration: fraction of rollouts (train and test) that did not fall: >= 0.8", standing,
-                      all(v >= 0.8 for v in standing)))
+        lines.append(("last iteration: fraction of rollouts (train and test) that did not fall: >= 0.8", stood_share,
+                      all(v >= 0.8 for v in stood_share)))
         lines.append(("last iteration: distance of the standing rollouts / the demonstration's on the same conditions "
                       "(both mean actions), the worse of train and test: > 1", ratio, all(v > 1 for v in ratio)))
     return lines
@@ -579,6 +579,21 @@ def _horizon_s(task_name: str, options: tuple[str, ...] = ()) -> float:
     return task.T * task.dt
 
 
+@functools.cache
+def _conditions(options: tuple[str, ...] = ()) -> tuple[int, int]:
+    task = tasks.make("walker", list(options))
+    return len(task.train_conditions), len(task.test_conditions)
+
+
+def standing(row: dict, options: tuple[str, ...] = ()) -> tuple[int, int]:
+    """(the walker network's mean-action rollouts that stood, of how many) in one metrics row:
+    one rollout per training and test condition, from the row's shares that fell (the task
+    made with `options`, for its numbers of conditions)."""
+    n_train, n_test = _conditions(tuple(options))
+    fell = n_train * float(row["policy/train_fell"]) + n_test * float(row["policy/test_fell"])
+    return round(n_train + n_test - fell), n_train + n_test
+
+
 def plotted(task: str, row: dict, split: str) -> float:
     """The value a section's figure plots for one metrics row and split: the network's metric,
     or on the walker (any of its sections), whose distance is nan where the network fell, the
@@ -748,8 +763,6 @@ def main(argv=None) -> None:
         else:
             flags = " ".join(f"--ALGO.traj.{k.replace('_', '-')} {v:g}" for k, v in spec.traj.items())
             settings = f"; the contact setting `{flags}`, ALGO being mdgps or gps" if flags else ""
-        from policysearch import tasks
-
         base, options = task_of(task)
         made = make_task(task)
         with_options = f" with the task options `{' '.join(options)}`" if options else ""

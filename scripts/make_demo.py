@@ -22,6 +22,12 @@ settings (`policysearch.tasks.demo.Demonstrated`):
 3. Check: rollouts of the stabilized demonstration through the project's sampler from
    initial states with Gaussian qpos/qvel noise and with action noise (`check_demo`).
 
+With --nominal FILE, step 1 is skipped: that demonstration's nominal X, U (made for the same
+model and frame skip) is kept bit for bit and only the gains are re-made with the settings
+given (`ilqr.regain`: the tail is planned from the nominal's end), e.g. walker-v1's from
+walker-v0's: `--task walker --nominal src/policysearch/tasks/assets/walker_demo.npz
+--outlier-factor 50`. FILE's metadata is kept under "nominal_from".
+
 Run from the repository root: `python scripts/make_demo.py --task walker [--help]`.
 Settings left at None take the task's `demo_planner` values.
 """
@@ -44,7 +50,7 @@ import tyro
 from policysearch import ilqr, tasks
 from policysearch.diagnostics import check_demo
 from policysearch.render import RenderError, filmstrip
-from policysearch.tasks.demo import Demonstrated, model_digest
+from policysearch.tasks.demo import Demonstrated, model_digest, read_demo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +74,7 @@ class DemoConfig:
     action_std: float | None = None  # check: the controller's action noise (None: the task's demo_action_std)
     far: float | None = None  # check: the distance (m) a rollout must go without falling to count (None: the task's)
     seed: int = 0
+    nominal: Path | None = None  # keep this demonstration's nominal X, U (an .npz); re-make only the gains K
     out: Path | None = None  # default: src/policysearch/tasks/assets/<the task's demo_file>
     filmstrip: Path | None = None  # default: docs/img/<task>-demo.png, 8 frames of the nominal
 
@@ -92,11 +99,25 @@ def main(cfg: DemoConfig) -> None:
             print(f"  step {w:4d}  window cost {res.costs[-1]:9.3f}  x {x[0]:6.3f}  {task.state_labels[2]} {x[2]:+.3f}  "
                   f"mu {res.schedule.mu:.1e}  {res.reason}  ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    gait, K = ilqr.plan_gait(task, task.train_conditions[0], steps, gait_cfg, untracked=task.demo_untracked,
-                             log=report)
-    for flagged, back in gait.backtracks:
-        print(f"  backtracked: a fall at step {flagged}, replanned from step {back}")
-    X, U, K = gait.X[: task.T], gait.U[: task.T], K[: task.T]
+    if cfg.nominal is not None:
+        shipped = read_demo(cfg.nominal)
+        if shipped.X.shape[1:] != (task.dX,) or shipped.U.shape[1:] != (task.dU,) or shipped.U.shape[0] < task.T \
+                or shipped.meta.get("frame_skip") != task.frame_skip:
+            raise SystemExit(f"--nominal {cfg.nominal}: X {shipped.X.shape}, U {shipped.U.shape}, frame_skip "
+                             f"{shipped.meta.get('frame_skip')}; {task.id} needs [>={task.T}, {task.dX}], "
+                             f"[>={task.T}, {task.dU}], frame_skip {task.frame_skip}")
+        print(f"keeping the nominal of {cfg.nominal}; re-making its gains (tail planned from its end)")
+        plant = ilqr.Plant(task, task.train_conditions[0], gait_cfg.planner)
+        X, U = shipped.X[: task.T], shipped.U[: task.T]
+        K = ilqr.regain(plant, X, U, gait_cfg, task.demo_untracked, log=report)
+        backtracks = []
+    else:
+        gait, K = ilqr.plan_gait(task, task.train_conditions[0], steps, gait_cfg, untracked=task.demo_untracked,
+                                 log=report)
+        for flagged, back in gait.backtracks:
+            print(f"  backtracked: a fall at step {flagged}, replanned from step {back}")
+        X, U, K = gait.X[: task.T], gait.U[: task.T], K[: task.T]
+        backtracks = [list(b) for b in gait.backtracks]
     print(f"planned in {time.perf_counter() - t0:.0f} s; nominal {X[-1, 0] - X[0, 0]:.2f} m, "
           f"fell {bool(task.fell(X[None])[0])}; checking")
     action_std = task.demo_action_std if cfg.action_std is None else cfg.action_std
@@ -114,11 +135,13 @@ def main(cfg: DemoConfig) -> None:
         "task_config": dataclasses.asdict(task.config),
         "script_config": json.loads(json.dumps(dataclasses.asdict(cfg), default=str)),
         "gait_config": json.loads(json.dumps(dataclasses.asdict(gait_cfg), default=str)),
-        "backtracks": [list(b) for b in gait.backtracks],
+        "backtracks": backtracks,
         "check": result,
         "runtime_s": runtime,
         "mujoco": mujoco.__version__,
     }
+    if cfg.nominal is not None:
+        meta["nominal_from"] = {"file": cfg.nominal.name, **shipped.meta}
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, X=X, U=U, K=K, meta=np.asarray(json.dumps(meta)))
     print(f"wrote {out}")

@@ -445,3 +445,35 @@ def test_derivative_outliers_are_replaced_by_the_nearest_other_step():
     np.testing.assert_array_equal(B2[[5, 6]], B[[4, 7]])
     np.testing.assert_array_equal(np.delete(A2, [5, 6], 0), np.delete(A, [5, 6], 0))
     assert np.isnan(A[6, 0, 0])  # the inputs are left alone
+
+
+class SpringMassQ(SpringMass):
+    state_is_qpos_qvel = True  # its x is MuJoCo's (qpos, qvel)
+
+
+def test_regain_keeps_a_gait_and_remakes_the_gains_it_was_planned_with():
+    task = SpringMassQ(SmallConfig(T=40))
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    gait = ilqr.mpc(plant, steps=40, horizon=15, commit=5, iterations=2)
+    whole = ilqr.tracking_gains(plant, gait, 0.1, 5.0)
+    cfg = ilqr.GaitConfig(horizon=15, commit=5, iters=2, tail=10, track_state=0.1, track_action=5.0)
+    K = ilqr.regain(plant, gait.X[:30], gait.U[:30], cfg)
+    # linear dynamics and a quadratic cost: the gains depend on the cost at each step alone, so the
+    # first 30 steps' are the whole gait's when the tail is planned at its own steps (the final weight at 39)
+    assert K.shape == (30, 1, 2)
+    np.testing.assert_allclose(K, whole[:30], rtol=1e-8, atol=1e-10)
+    np.testing.assert_array_equal(ilqr.states_of(plant, gait.X)[:, 1:3], gait.states[:, 1:3])
+    # mpc from a state at an episode's step: the cost acts by that step (here the final weight at 39)
+    late = ilqr.mpc(plant, steps=10, horizon=10, commit=10, iterations=5, first_iterations=5,
+                    start=gait.states[30], t0=30)
+    direct = ilqr.optimize(plant, np.zeros((10, 1)), 5, start=gait.states[30], t0=30)
+    np.testing.assert_array_equal(late.U, direct.traj.U)
+    early = ilqr.optimize(plant, np.zeros((10, 1)), 5, start=gait.states[30], t0=0)
+    assert np.abs(early.traj.U - direct.traj.U).max() > 1e-3  # t0 matters on this cost
+    U = gait.U[:30].copy()
+    U[12] += 0.1
+    with pytest.raises(ValueError, match=r"do not replay the gait's states \(step 12 to 13\)"):
+        ilqr.regain(plant, gait.X[:30], U, cfg)
+    plain = ilqr.Plant(SpringMass(), SpringMass().train_conditions[0], ilqr.Config(threads=1))
+    with pytest.raises(ValueError, match="is not MuJoCo's"):
+        ilqr.states_of(plain, gait.X)

@@ -61,7 +61,7 @@ SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads
 
 __all__ = ["Config", "Plant", "Trajectory", "Gains", "Schedule", "Result", "backward", "iterate", "optimize",
            "feedback", "controller_gains", "known_dynamics", "mpc", "squash", "GaitConfig", "GAIT_PLANNER",
-           "plan_gait", "tracking_gains", "derivative_outliers"]
+           "plan_gait", "tracking_gains", "derivative_outliers", "states_of", "regain"]
 
 
 class Trajectory(NamedTuple):
@@ -538,9 +538,11 @@ class MPCResult(NamedTuple):
 
 
 def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, first_iterations: int | None = None,
-        V: np.ndarray | None = None, log=None, guard=None, backtrack: int = 0, retries: int = 0) -> MPCResult:
+        V: np.ndarray | None = None, log=None, guard=None, backtrack: int = 0, retries: int = 0,
+        start: np.ndarray | None = None, t0: int = 0) -> MPCResult:
     """Receding-horizon iLQR (model-predictive control) on one continuing simulation (the
-    "world") from the condition's initial state: a window of `horizon` control steps is
+    "world") from the condition's initial state (or the MuJoCo state `start`, at the
+    episode's step `t0`: the cost and a push act by the episode's step): a window of `horizon` control steps is
     optimized from the world's state (warm-started from the last plan, shifted), its first
     `commit` actions are executed, and so on until `steps` are executed. The cost's time
     index is the world's step. The regularization carries from window to window (reset to
@@ -557,7 +559,7 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
         raise ValueError(f"mpc: commit={commit} must be in [1, horizon={horizon}]")
     dU = plant.model.nu
     V = np.zeros((horizon, dU)) if V is None else np.asarray(V, float)
-    world = plant.start.copy()
+    world = (plant.start if start is None else np.asarray(start, float)).copy()
     X, U, S = np.zeros((steps, plant.task.dX)), np.zeros((steps, dU)), np.zeros((steps, plant.start.size))
     schedule = Schedule(plant.config.mu_init)
     window_costs, reasons = {}, {}
@@ -568,9 +570,9 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
         saved[w] = (world.copy(), V.copy(), schedule)
         its = (first_iterations or 3 * iterations) if w == 0 else iterations
         its += boost if w <= boost_until else 0
-        res = optimize(plant, V, its, schedule, start=world, t0=w)
+        res = optimize(plant, V, its, schedule, start=world, t0=t0 + w)
         if res.reason == "diverged":  # the warm start blew up: start the window from rest
-            res = optimize(plant, np.zeros_like(V), its, schedule, start=world, t0=w)
+            res = optimize(plant, np.zeros_like(V), its, schedule, start=world, t0=t0 + w)
         n = min(commit, steps - w)
         if guard is not None and retries > 0 and np.any(guard(res.traj.X[:n])):
             back = max(0, (w - backtrack) // commit * commit)
@@ -584,7 +586,7 @@ def mpc(plant: Plant, steps: int, horizon: int, commit: int, iterations: int, fi
         # the regularization carries over, unless this window ended beyond mu_max
         schedule = res.schedule if res.reason not in ("no_descent", "diverged") else Schedule(plant.config.mu_init)
         X[w:w + n], U[w:w + n], S[w:w + n] = res.traj.X[:n], res.traj.U[:n], res.traj.states[:n]
-        world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1], w + n - 1)
+        world = _advance(plant, res.traj.states[n - 1], res.traj.U[n - 1], t0 + w + n - 1)
         window_costs[w], reasons[w] = float(np.sum(res.traj.cost)), res.reason
         V = np.concatenate([res.traj.V[n:], np.repeat(res.traj.V[-1:], n, axis=0)])
         if log is not None:
@@ -669,6 +671,58 @@ def tracking_gains(plant: Plant, gait: MPCResult, track_state: float, track_acti
     if int(bw.fail_t) >= 0:
         raise RuntimeError(f"tracking_gains: the LQR backward pass failed at step {int(bw.fail_t)}")
     return np.asarray(bw.K)
+
+
+def states_of(plant: Plant, X: np.ndarray) -> np.ndarray:
+    """MuJoCo states [T, nstate] of a task's states X [T, dX] at steps 0..T-1, for a task whose
+    x is MuJoCo's (qpos, qvel) (`state_is_qpos_qvel`; time from the step, no actuator state).
+
+    Raises:
+      ValueError: the task's x is not (qpos, qvel), or X has another width.
+    """
+    m, task = plant.model, plant.task
+    if not getattr(task, "state_is_qpos_qvel", False) or m.na:
+        raise ValueError(f"{task.id}: its state x is not MuJoCo's (qpos, qvel); a gait's MuJoCo states cannot be "
+                         "rebuilt from it")
+    if X.ndim != 2 or X.shape[1] != m.nq + m.nv:
+        raise ValueError(f"{task.id}: states X of shape {X.shape}, expected [T, {m.nq + m.nv}] (qpos, qvel)")
+    d = mujoco.MjData(m)
+    out = np.zeros((len(X), mujoco.mj_stateSize(m, SPEC)))
+    for t, x in enumerate(X):
+        d.qpos[:], d.qvel[:], d.time = x[:m.nq], x[m.nq:], t * task.dt
+        out[t] = plant.get(d)
+    return out
+
+
+def regain(plant: Plant, X: np.ndarray, U: np.ndarray, config: GaitConfig = GaitConfig(),
+           untracked: tuple[int, ...] = (), log=None) -> np.ndarray:
+    """The tracking gains K [T, dU, dX] of a given gait X [T, dX], U [T, dU] (an open-loop
+    rollout from the plant's condition; the task's x is MuJoCo's (qpos, qvel)) with other
+    gain settings, the gait itself unchanged: its MuJoCo states rebuilt from X (`states_of`),
+    `config.tail` more steps planned by receding-horizon iLQR from where it ends (from step T
+    on, so that the cost and a push act at their own steps), and `tracking_gains` over all
+    T + tail steps (config's track_state, track_action, outlier_factor); K_t for t < T.
+    For a demonstration whose gains are to be re-made (scripts/make_demo.py --gains-only).
+
+    Raises:
+      ValueError: the states are not rebuilt from X, or U does not replay X (it is not an
+        open-loop rollout of this task from its first state).
+    """
+    states = states_of(plant, X)
+    T = len(U)
+    if X.shape[0] != T:
+        raise ValueError(f"a gait of {X.shape[0]} states and {T} actions; expected as many of each")
+    m = plant.model
+    qq = slice(1, 1 + m.nq + m.nv)  # SPEC: time, qpos, qvel, ...
+    for t in range(T - 1):  # step by step: the gait must be the plant's own, or its gains are another system's
+        if not np.allclose(_advance(plant, states[t], U[t], t)[qq], states[t + 1][qq], atol=1e-6):
+            raise ValueError(f"{plant.task.id}: the actions do not replay the gait's states (step {t} to {t + 1})")
+    end = _advance(plant, states[-1], U[-1], T - 1)
+    if config.tail:
+        tail = mpc(plant, config.tail, config.horizon, config.commit, config.iters, log=log, start=end, t0=T)
+        X, U, states = (np.concatenate([a, b]) for a, b in ((X, tail.X), (U, tail.U), (states, tail.states)))
+    gait = MPCResult(X, U, states, np.zeros(0), [])
+    return tracking_gains(plant, gait, config.track_state, config.track_action, untracked, config.outlier_factor)[:T]
 
 
 def plan_gait(task, condition, steps: int, config: GaitConfig = GaitConfig(), untracked: tuple[int, ...] = (),
