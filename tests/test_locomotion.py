@@ -450,3 +450,16 @@ def test_swimmer_start_defaults_are_the_documented_ones():
 def test_swimmer_start_options_are_checked(option, message):
     with pytest.raises(tasks.TaskOptionError, match=re.escape(message)):
         tasks.make("swimmer", [option])
+
+
+def test_walker_v1_keeps_v0s_gait_and_its_gains_lose_the_outliers():
+    v0, v1 = tasks.make("walker-v0").demo(), tasks.make("walker-v1").demo()
+    assert tasks.resolve("walker") == "walker-v1"
+    np.testing.assert_array_equal(v1.X, v0.X)
+    np.testing.assert_array_equal(v1.U, v0.U)
+    largest = np.abs(v0.K).max(axis=(1, 2))
+    assert largest.max() > 1000 and np.abs(v1.K).max() < 50  # v0's spike (step 310) is gone
+    change = np.abs(v1.K - v0.K).max(axis=(1, 2))
+    assert np.median(change) < 0.2 and change[310] > 1000  # the same gains but at and before the outliers
+    assert v1.meta["gait_config"]["outlier_factor"] == 50.0 and v1.meta["nominal_from"]["file"] == "walker_demo.npz"
+    assert v1.meta["check"]["fell"] <= 0.05

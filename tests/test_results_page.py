@@ -202,7 +202,7 @@ def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_targe
     it), lqr's lines included."""
     spec = results.SPECS["walker-fast"]
     assert results.make_task("walker-fast").config.v_target == 1.2 and results.make_task("walker").config.v_target == 1.0
-    assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v0-fast-gps-s0"
+    assert results.run_dir(Path("r"), "walker-fast", "gps", 0).name == "walker-v1-fast-gps-s0"
     lqr = results.algo_config("walker", "lqr")
     assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.2, 0.01, 1.0, 5)
     assert results.settings_flags(results.SPECS["walker"], "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1"

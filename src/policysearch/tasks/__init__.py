@@ -54,6 +54,7 @@ _BUILTIN: dict[str, str] = {
     "swimmer-v0": "policysearch.tasks.locomotion:Swimmer",
     "hopper-v0": "policysearch.tasks.locomotion:Hopper",
     "walker-v0": "policysearch.tasks.locomotion:Walker",
+    "walker-v1": "policysearch.tasks.locomotion:WalkerV1",
     "humanoid-run-v0": "policysearch.tasks.humanoid:HumanoidRun",
 }
 _REGISTRY: dict[str, str | type] = {}  # ids added by register(): "module:Class", "/abs/file.py:Class" or a class

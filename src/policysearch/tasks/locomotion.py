@@ -456,6 +456,20 @@ class Walker(Demonstrated, LeggedLocomotion):
                            velocity_weight, action_std)
 
 
+class WalkerV1(Walker):
+    """walker-v1: walker-v0 with its demonstration's gains re-made without derivative outliers.
+    The nominal gait is walker-v0's, bit for bit; its tracking gains had spikes where a finite
+    difference crossed a contact's activation (|K| 2361 at step 310, 693 at 153, 519 at 454,
+    against a median of 8), which the controllers trained from it inherit. Here those steps
+    take their neighbours' linearization (`outlier_factor` 50, as the push plans do): the
+    largest |K| is 18 (`scripts/make_demo.py --task walker --nominal
+    src/policysearch/tasks/assets/walker_demo.npz`; docs/design.md, "walker-v1")."""
+
+    version = 1
+    demo_file = "walker_demo_v1.npz"
+    demo_planner: ClassVar[GaitConfig] = GaitConfig(outlier_factor=50.0)
+
+
 class PhasePolicy:
     """A time-indexed tracking controller u_t = U_t + K_t (x - X_t) made stationary: at every
     state the phase is the nearest nominal state in the observation,
