@@ -11,7 +11,8 @@ its simulator steps. The finite differences behind each linearization are report
     python benchmarks/gps_known_walker.py [--iterations 10] [--seeds 0 1 2] [--write PATH]
 
 Runs go to runs/gps-known-walker/ALGO-sSEED (finished ones are reused), except `gps`'s: those are
-the results page's walker runs (--page-runs, runs/results/walker-v0-gps-sSEED, the same setting),
+the results page's walker runs (--page-runs, runs/results/walker-v0-gps-sSEED, the same setting; the
+table is on walker-v0, see TASK),
 read up to --iterations, or made there when missing. Each job's config.json and metrics.csv are
 kept in docs/data/ (benchmarks/_archive.py), which a fresh checkout reads instead of training.
 """
@@ -36,13 +37,22 @@ ALGOS = ("gps", "mdgps", "gps-known")
 HEADING = "## Walker: gps-known against gps and mdgps"
 
 
+# The table was made on walker-v0, before walker-v1's gains without outliers, and its runs are
+# kept in docs/data for that version: the table stays on it until it is made again.
+TASK = "walker-v0"
+
+
 def run(algo: str, seed: int, iterations: int, runs: Path, page_runs: Path, console: Console) -> list[dict]:
-    if algo == "gps":  # the results page's walker run (mdgps is not run there: it falls, results.WALKER_MDGPS)
-        return results.run_job(page_runs, "walker", algo, seed, iterations, console)
-    out = runs / f"{algo}-s{seed}"
-    cfg = TrainConfig(task="walker", algo=algo, iterations=iterations, seed=seed, out=out,
+    out, kept = runs / f"{algo}-s{seed}", _archive.DATA / "gps-known-walker" / f"{algo}-s{seed}"
+    if algo == "gps":  # the results page's walker run of that version (mdgps is not run there: it falls)
+        out = page_runs / f"{TASK}-gps-s{seed}"
+        kept = _archive.DATA / "results" / out.name
+    cfg = TrainConfig(task=TASK, algo=algo, iterations=iterations, seed=seed, out=out,
                       algo_config=results.algo_config("walker", algo))
-    return _archive.rows_of(cfg, _archive.DATA / "gps-known-walker" / out.name, iterations)[0]
+    rows, trained = _archive.rows_of(cfg, kept, iterations)
+    if trained:
+        console.print(f"{TASK} {algo} seed {seed}: {iterations} iterations")
+    return rows
 
 
 def summary(rows: list[dict]) -> dict:
