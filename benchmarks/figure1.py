@@ -165,9 +165,10 @@ def sweep_results(spec, runs: Path, console: Console, finished_only: bool, keep:
     job_list = bench.jobs(spec, runs, keep)
     if finished_only:
         return [finished(job) for job in job_list]
-    return bench.execute(job_list, serial=True,
-                         progress=lambda r: console.print(f"{r['key']}: {r['status']}{' (kept)' if r.get('kept') else ''}"
-                                                          f" ({r['seconds']:.0f} s)"))
+    def progress(r):
+        console.print(f"{r['key']}: {r['status']}{' (kept)' if r.get('kept') else ''} ({r['seconds']:.0f} s)")
+
+    return bench.execute(job_list, serial=True, progress=progress)
 
 
 def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = False) -> list[str]:

@@ -418,7 +418,8 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
     job starts: a SPEC that would fail in every seed of a job fails here instead, naming the
     task and the variant. The memory of a job that has started (its checkpoint exists) was
     checked when it started and is not checked again, nor that of a job whose kept data is
-    there (`Job.kept`), so that a finished sweep redraws its page on a busy machine. With `metric`, also that some job writes that column.
+    there (`Job.kept`), so that a finished sweep redraws its page on a busy machine. With
+    `metric`, also that some job writes that column.
 
     Raises:
       SpecError: naming the SPEC, the task, the variant and what `train` would have said.
