@@ -19,14 +19,17 @@ from policysearch.sampler import RECORD_SPEC, LinearGaussianPolicy, LockstepSamp
 from policysearch.tasks.base import ModelError, Physics
 from policysearch.tasks.locomotion import Hopper, Swimmer, Walker
 
-CLASSES = {"swimmer-v0": "Swimmer", "hopper-v0": "Hopper", "walker-v0": "Walker"}
+CLASSES = {"swimmer-v0": "Swimmer", "hopper-v0": "Hopper", "walker-v0": "Walker", "walker-v1": "WalkerV1"}
+NEWEST = {"swimmer": "swimmer-v0", "hopper": "hopper-v0", "walker": "walker-v1"}
 
 # dX, dO, dU, T, dt
-DIMS = {"swimmer-v0": (10, 8, 2, 100, 0.05), "hopper-v0": (12, 11, 3, 300, 0.01), "walker-v0": (18, 17, 6, 500, 0.01)}
+DIMS = {"swimmer-v0": (10, 8, 2, 100, 0.05), "hopper-v0": (12, 11, 3, 300, 0.01), "walker-v0": (18, 17, 6, 500, 0.01),
+        "walker-v1": (18, 17, 6, 500, 0.01)}
 TERMS = {
     "swimmer-v0": {"forward", "action"},
     "hopper-v0": {"forward", "height", "upright", "action"},
     "walker-v0": {"speed", "height", "upright", "action"},
+    "walker-v1": {"speed", "height", "upright", "action"},
 }
 INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -55,7 +58,7 @@ def state(task, data, cond):
 def test_task_loads_steps_and_renders(task):
     d = task.describe()
     assert (d["dX"], d["dO"], d["dU"], d["T"]) == DIMS[task.id][:4] and d["dt"] == pytest.approx(DIMS[task.id][4])
-    assert tasks.resolve(task.name) == task.id and not task.metric_lower_is_better
+    assert tasks.resolve(task.name) == NEWEST[task.name] and not task.metric_lower_is_better
     assert len(task.state_labels) == task.dX and task.state_labels[0] in ("q_rootx", "q_slider1")
     assert 0 not in task.obs_idx  # the root's x position is not observed
     # Rollouts of small random torques through the sampler.
