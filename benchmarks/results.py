@@ -121,7 +121,7 @@ SPECS = {
     "swimmer-10s": TaskSpec(50, 500, "GPS swims 2.1 m with far fewer samples than CEM (about 3000) or RWR (0.5 m at "
                             "4000); the paper's horizon is not given", {}, GPS, task="swimmer",
                             options=("T=200", "start=wave"), target_of="swimmer"),
-    # 30 iterations: the network first stands at iterations 9-16; 20 left too few to see it hold
+    # 30 iterations: on walker-v0 the network first stood at iterations 9-16; 20 left too few to see it hold
     # (docs/design.md, "Walker": both counts' results are there)
     "walker": TaskSpec(30, 300, WALKER_PAPER, WALKER_TRAJ,
                        {"gps": WALKER_NET | {"nu": 0.01}, "mdgps": WALKER_NET | {"sample": "controllers"},

@@ -153,7 +153,7 @@ def config_differences(cfg: TrainConfig, saved: dict, task=None) -> list[str]:
     config.json (`saved`), as resuming compares them: the length, path and typed task options
     aside, and a setting the saved config lacks being no difference while `cfg` holds its
     default. [] when `cfg` would continue that run. `task`: `cfg`'s task, when already made."""
-    task = preflight(cfg)[1] if task is None else task
+    task = preflight(cfg, memory=False)[1] if task is None else task
     section = algos.entry(cfg.algo).section
     defaults = {section: resolved_config(dataclasses.replace(cfg, algo_config=None), task)[section],
                 "task_config": _task_defaults(cfg.task)}
