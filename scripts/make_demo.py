@@ -100,7 +100,10 @@ def main(cfg: DemoConfig) -> None:
                   f"mu {res.schedule.mu:.1e}  {res.reason}  ({time.perf_counter() - t0:.0f} s)", flush=True)
 
     if cfg.nominal is not None:
-        shipped = read_demo(cfg.nominal)
+        try:
+            shipped = read_demo(cfg.nominal)
+        except (OSError, ValueError, KeyError) as e:
+            raise SystemExit(f"--nominal {cfg.nominal}: not a readable demonstration ({e})") from None
         if shipped.X.shape[1:] != (task.dX,) or shipped.U.shape[1:] != (task.dU,) or shipped.U.shape[0] < task.T \
                 or shipped.meta.get("frame_skip") != task.frame_skip:
             raise SystemExit(f"--nominal {cfg.nominal}: X {shipped.X.shape}, U {shipped.U.shape}, frame_skip "
