@@ -702,7 +702,7 @@ def regain(plant: Plant, X: np.ndarray, U: np.ndarray, config: GaitConfig = Gait
     `config.tail` more steps planned by receding-horizon iLQR from where it ends (from step T
     on, so that the cost and a push act at their own steps), and `tracking_gains` over all
     T + tail steps (config's track_state, track_action, outlier_factor); K_t for t < T.
-    For a demonstration whose gains are to be re-made (scripts/make_demo.py --gains-only).
+    For a demonstration whose gains are to be re-made (scripts/make_demo.py --nominal).
 
     Raises:
       ValueError: the states are not rebuilt from X, or U does not replay X (it is not an
