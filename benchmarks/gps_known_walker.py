@@ -86,8 +86,8 @@ def part(iterations: int, seeds: list[int], runs: Path, console: Console, page_r
              f"`python benchmarks/gps_known_walker.py --iterations {iterations} --seeds "
              f"{' '.join(map(str, seeds))}`: the walker from its demonstration, 5 samples per condition, each "
              "algorithm with the walker's settings of the results page (`benchmarks/results.py`, its heading "
-             "above); the last iteration, median over seeds. `gps`'s runs are the walker section's jobs (its setting and "
-             f"its run directories, runs/results), read at iteration {iterations} (its wall time is theirs); where "
+             "above); the last iteration, median over seeds. `gps`'s runs are the walker section's jobs (its setting "
+             f"and its run directories, runs/results), read at iteration {iterations} (its wall time is theirs); where "
              "that section's runs were made on another machine, the digits can differ (docs/design.md, "
              "\"Reproducibility across machines\"). Simulator steps are the sampled steps plus "
              "`gps-known`'s rollouts in the model (its finite differences not included). `network distance`: the "
@@ -114,7 +114,8 @@ def per_seed_text(runs_rows: dict[str, list[list[dict]]], seeds: list[int]) -> s
         worst = max(float(r.get("extra/fell") or "nan") for rows in per_seed for r in rows)
         when = (f"at most {most} in any iteration; first standing at iteration {', '.join(first)}" if most
                 else "none in any iteration")
-        parts.append(f"`{algo}` {last} of {results.standing(per_seed[0][-1])[1]} ({when}), its controllers falling on at most {worst:.0%} of their "
+        of = results.standing(per_seed[0][-1])[1]
+        parts.append(f"`{algo}` {last} of {of} ({when}), its controllers falling on at most {worst:.0%} of their "
                      "rollouts in an iteration")
     return (f"Per seed ({', '.join(map(str, seeds))}), the network's mean-action rollouts standing at the last "
             "iteration: " + "; ".join(parts) + ". `gps`'s network needs more iterations (the walker section above "
