@@ -184,6 +184,24 @@ settings = { samples = 5 }
     assert [r["status"] for r in results] == ["done", "done"]
 
 
+def test_a_budget_beyond_the_iterations_allowed_fails_the_job_naming_the_budget(tmp_path, monkeypatch):
+    """A typing-error budget is named as the budget (not as an iteration count the user never
+    gave), before any training, and the sweep's record has the message without a class name."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.csv").write_text("iteration,samples\n1,20\n2,40\n")
+    calls = []
+    monkeypatch.setattr("policysearch.run.train", lambda *a, **k: calls.append(a))
+    config = TrainConfig(task="reacher2d", iterations=2, out=out)
+    with pytest.raises(bench.SpecError, match=r"a budget of 1,000,000,000,000 samples needs about 50,000,000,000 "
+                                              r"iterations at 20 samples per iteration; at most 10,000,000"):
+        bench.grow(config, 10**12)
+    assert calls == []
+    job = bench.Job("reacher2d", "gmm", 0, out, config, 10**12, "samples", None, None)
+    result = bench.run_job(job)
+    assert result["status"] == "failed" and result["error"].startswith("a budget of 1,000,000,000,000 samples")
+
+
 def test_kept_data_stands_for_a_finished_job_whose_run_is_gone_and_only_then(tmp_path, monkeypatch):
     spec = bench.parse_spec(dict(SPEC, budget=10))
     keep = tmp_path / "kept"

@@ -135,3 +135,16 @@ def test_missing_file_is_reported(tmp_path):
     with pytest.raises(CheckpointError) as err:
         checkpoint.load(tmp_path / "nothing", make_state())
     one_line(err, tmp_path / "nothing.npz")
+
+
+def test_an_object_array_is_refused_as_a_pickle_not_as_a_broken_archive(tmp_path):
+    state = make_state()
+    arrays = {n: np.asarray(a) for n, a in zip(checkpoint.leaf_names(state), jax.tree.leaves(state))}
+    arrays["w"] = np.array([{"run": "me"}, 1, 2, 3], dtype=object)  # its bytes are a pickle
+    arrays[checkpoint.META_KEY] = np.asarray("{}")
+    np.savez(tmp_path / "ckpt.npz", **arrays)
+    with pytest.raises(CheckpointError) as err:
+        checkpoint.load(tmp_path / "ckpt", state)
+    message = one_line(err, tmp_path / "ckpt.npz")
+    assert "holds a pickled (object) array, which policysearch never loads" in message
+    assert "not a readable npz archive" not in message

@@ -1,5 +1,7 @@
 """Recorded physics states replay a rollout exactly, and runs render to video."""
 
+import os
+
 import imageio.v2 as imageio
 import jax
 import mujoco
@@ -69,3 +71,24 @@ def test_render_rejects_bad_input(tmp_path):
             task.train_conditions, 1, jax.random.PRNGKey(0),
         )
         rendering.frames(task, traj, task.train_conditions)
+
+
+def test_a_frame_wider_than_the_models_framebuffer_renders(reacher_run, tmp_path):
+    """MuJoCo's offscreen framebuffer is 640 x 480 unless the model says otherwise; a larger
+    frame within RenderConfig's range enlarges it instead of failing."""
+    path = render(RenderConfig(out=tmp_path / "wide.gif", run=reacher_run, width=700, height=500, max_conditions=1,
+                               max_steps=2))
+    frames = np.stack([f for f in imageio.get_reader(path)])
+    assert frames.shape[:3] == (2, 500, 700)
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_a_video_that_cannot_be_written_is_one_line(reacher_run, tmp_path, suffix):
+    """Refused before imageio or ffmpeg opens it (they would print their own tracebacks)."""
+    from test_rundir import cli, one_line_exit_2
+
+    blocked = tmp_path / "dir"
+    blocked.mkdir(mode=0o500)
+    target = blocked / f"v{suffix}" if os.geteuid() != 0 else f"/proc/v{suffix}"  # root writes anywhere but /proc
+    one_line_exit_2(cli("render", "--run", reacher_run, "--out", target, "--max-steps", 2, "--width", 32,
+                        "--height", 32), f"cannot write the video {target}")

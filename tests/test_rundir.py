@@ -262,6 +262,11 @@ def _damage(out: Path, how: str) -> None:
     elif how == "last metrics row cut":
         text = (out / "metrics.csv").read_text()
         (out / "metrics.csv").write_text(text[:len(text.rstrip("\n").rsplit("\n", 1)[0]) + 12] + "\n")
+    elif how == "metrics cell not a number":  # an edited file: it would fail later, in the plot
+        lines = (out / "metrics.csv").read_text().splitlines()
+        header, cells = lines[0].split(","), lines[1].split(",")
+        cells[header.index("metric")] = "abc"
+        (out / "metrics.csv").write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
     elif how in ("no wall_s", "no __meta__"):
         with np.load(npz) as data:
             arrays = {k: data[k] for k in data.files}
@@ -282,6 +287,7 @@ def _damage(out: Path, how: str) -> None:
     ("config.json a list", "config.json holds a JSON list"),
     ("config.json invalid", "config.json is not valid JSON"),
     ("last metrics row cut", "metrics.csv: the row of iteration 1 has "),
+    ("metrics cell not a number", "metrics.csv, line 2: column 'metric' holds 'abc', not a number"),
     ("no wall_s", "no valid wall_s"),
     ("no __meta__", "has no metadata"),
 ])

@@ -15,12 +15,14 @@ def test_configure_parses_each_field_by_its_type():
     assert cfg == WalkerConfig(T=300, w_speed=2.5, healthy_z=(0.7, 1.9), home_qpos=(0.0, 1.2) + (0.0,) * 7)
     assert tasks.configure("reacher2d", {"T": 80}) == Reacher2DConfig(T=80)
     assert tasks.configure("reacher2d", []) == Reacher2DConfig()
+    assert tasks.configure("reacher2d", ["T=80", "T=80"]) == Reacher2DConfig(T=80)  # a repeat that agrees
 
 
 @pytest.mark.parametrize(
     "items,message",
     [
         (["T"], "'T' is not KEY=VALUE"),
+        (["T=5", "T=6"], "task option T is given twice, as '5' and '6'; give it once"),
         (["nope=1"], "has no option 'nope'; valid options: T, frame_skip"),
         (["T=2.5"], "T='2.5' of reacher2d-v0 is not a valid int"),
         (["frame_skip=0"], "frame_skip=0 of reacher2d-v0 is out of range; allowed: >= 1"),

@@ -68,7 +68,7 @@ import numpy as np
 
 from policysearch import algos
 from policysearch.config import MAX_ITERATIONS, MAX_SEED, TrainConfig
-from policysearch.errors import InputError
+from policysearch.errors import InputError, PolicySearchError
 
 X_COLUMNS = ("samples", "env_steps")
 SPEC_KEYS = {"name", "tasks", "seeds", "budget", "x", "metric", "task_options", "thresholds", "variants"}
@@ -359,6 +359,9 @@ def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | No
         done = float(rows[-1][x]) if rows else 0.0
         per = float(rows[-1][x]) - float(rows[-2][x]) if len(rows) > 1 else done
         more = 1 if per <= 0 else max(1, math.ceil((budget - done) / per))
+        if len(rows) + more > MAX_ITERATIONS:
+            raise SpecError(f"a budget of {budget:,.0f} {x} needs about {len(rows) + more:,} iterations at {per:,g} {x} "
+                            f"per iteration; at most {MAX_ITERATIONS:,} are allowed: lower the budget")
         more = more if chunk is None else min(chunk, more)
         train(dataclasses.replace(config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
         new = read_metrics(metrics)
@@ -403,7 +406,8 @@ def run_job(job: Job) -> dict:
         return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0,
                 "kept": False}
     except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
-        last = traceback.format_exception_only(type(e), e)[-1].strip()
+        # the project's own errors say what was wrong in their message; anything else is a bug: its type too
+        last = str(e) if isinstance(e, PolicySearchError) else traceback.format_exception_only(type(e), e)[-1].strip()
         return {"key": job.key, "status": "failed", "rows": [], "error": last, "seconds": time.perf_counter() - t0,
                 "kept": False}
     finally:

@@ -124,8 +124,10 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     if not npz.is_file():
         raise CheckpointError(f"no checkpoint at {npz}")
     names, refs = leaf_names(template), jax.tree.leaves(template)
+    opened = False  # the archive itself was read: a failure after it is in one of its arrays
     try:
         data = np.load(npz, allow_pickle=False)
+        opened = isinstance(data, np.lib.npyio.NpzFile)
         if not isinstance(data, np.lib.npyio.NpzFile):  # a lone .npy array under the npz name
             raise CheckpointError(f"checkpoint {npz} holds a single .npy array, not an npz archive")
         with data:
@@ -153,6 +155,9 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
         raise
     except _UNREADABLE as e:
         reason = " ".join(str(e).split())
+        if "pickle" in reason and opened:  # an object array: its bytes are a pickle, never loaded
+            raise CheckpointError(f"checkpoint {npz} holds a pickled (object) array, which policysearch never loads; "
+                                  "a checkpoint holds numeric arrays only (another tool's file?)") from None
         if "pickle" in reason:  # NumPy's guess for bytes it does not recognize; never load those
             reason = "it is neither a zip archive nor a .npy array"
         raise CheckpointError(

@@ -42,14 +42,21 @@ def check_gl() -> None:
 
 
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """A renderer of height x width; the model's offscreen framebuffer (its `<visual><global
+    offwidth offheight>`, 640 x 480 unless the model says otherwise) is enlarged to fit."""
     check_gl()
+    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
     try:
         return mujoco.Renderer(model, height, width)
     except Exception as e:  # context creation failures come as various types
         gl = os.environ.get("MUJOCO_GL", "(unset)")
+        hint = {"osmesa": "install OSMesa (Debian: libosmesa6) or use MUJOCO_GL=egl (libegl1 libgl1-mesa-dri)",
+                "egl": "install EGL (Debian: libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa (libosmesa6)"}
         raise RenderError(
-            f"offscreen rendering failed with MUJOCO_GL={gl}: {str(e).splitlines()[0]}; "
-            "install EGL (Debian: libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa (libosmesa6)"
+            f"offscreen rendering failed with MUJOCO_GL={gl}: {(str(e).splitlines() or [type(e).__name__])[0]}; "
+            + hint.get(gl, "install EGL (Debian: libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, or OSMesa "
+                           "(libosmesa6) and MUJOCO_GL=osmesa")
         ) from None
 
 
@@ -165,6 +172,10 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
         raise rundir.RunDirError(f"cannot create the video's directory {rundir.describe(e)}") from None
     # Written next to the target and renamed over it: a failed or killed render leaves no half video.
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:  # a place that cannot be written is found here, before imageio and ffmpeg print their own errors
+        tmp.open("wb").close()
+    except OSError as e:
+        raise rundir.RunDirError(f"cannot write the video {path}: {e.strerror or e}") from None
     try:
         if path.suffix == ".gif":
             imageio.mimsave(tmp, list(video), duration=1000.0 / fps, loop=0)
@@ -175,8 +186,9 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
                 warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
                 imageio.mimsave(tmp, list(video[:, :H, :W]), fps=fps, macro_block_size=1)
         os.replace(tmp, path)
-    except OSError as e:
-        raise rundir.RunDirError(f"cannot write the video {path}: {e.strerror or e}") from None
+    except OSError as e:  # imageio-ffmpeg's own message runs over several lines: its first is the reason
+        reason = e.strerror or (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise rundir.RunDirError(f"cannot write the video {path}: {reason}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return path

@@ -160,13 +160,29 @@ def config_differences(cfg: TrainConfig, saved: dict, task=None) -> list[str]:
     return _differences(saved, resolved_config(cfg, task), defaults=defaults)
 
 
+TEXT_COLUMNS = frozenset({"events"})
+"""The metrics columns that hold text; every other cell is a number or empty (not measured)."""
+
+
 def read_metrics(path: Path) -> list[dict]:
-    """The rows of a metrics.csv (as strings); RunDirError naming it when it cannot be read."""
+    """The rows of a metrics.csv (as strings); RunDirError naming it when it cannot be read or
+    a cell outside TEXT_COLUMNS is neither empty nor a number (an edited or foreign file, which
+    would otherwise fail later, in a plot or a sweep's page)."""
     text = rundir.read_text(path, "the metrics file")
     try:
-        return list(csv.DictReader(io.StringIO(text, newline="")))
+        rows = list(csv.DictReader(io.StringIO(text, newline="")))
     except csv.Error as e:
         raise rundir.RunDirError(f"{path} is not a readable CSV file ({e}); the run directory is damaged") from None
+    for line, row in enumerate(rows, start=2):
+        for key, value in row.items():
+            if key is None or key in TEXT_COLUMNS or value in (None, ""):
+                continue  # cut or extra cells: the resume check names them
+            try:
+                float(value)
+            except ValueError:
+                raise rundir.RunDirError(f"{path}, line {line}: column {key!r} holds {value[:40]!r}, not a number; "
+                                         "the run directory is damaged") from None
+    return rows
 
 
 def _write_metrics(path: Path, columns: list[str], rows: list[dict]) -> None:

@@ -542,7 +542,10 @@ def configure(name: str, overrides: Mapping[str, Any] | Iterable[str]) -> Any:
             key, sep, value = str(item).partition("=")
             if not sep or not key.strip():
                 raise TaskOptionError(f"task option {item!r} is not KEY=VALUE")
-            pairs[key.strip()] = value.strip()
+            key, value = key.strip(), value.strip()
+            if pairs.get(key, value) != value:
+                raise TaskOptionError(f"task option {key} is given twice, as {pairs[key]!r} and {value!r}; give it once")
+            pairs[key] = value
         overrides = pairs
     if not overrides:
         return config
