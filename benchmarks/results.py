@@ -80,12 +80,13 @@ WALKER_TRAJ = {"kl_step": 0.2, "max_step_mult": 1.0}
 # cost's optimum and nothing is left to improve; at 1.2 m/s the cost asks for more than the
 # demonstration gives, as in paper 3, whose demonstration came from elsewhere.
 WALKER_FAST = "v_target=1.2"
-# lqr at 1.2 m/s: a constant KL step of 0.05 nats per time step (the multiplier held at 1). With
-# the walker's own C-step the multiplier sinks to its floor by iterations 12-17 and the distance
-# stops growing (1.01-1.03 over 30 iterations); held at 0.05 it grows 1.02-1.05 with at most 1 of
-# 10 rollouts fallen (0.1 lets up to 5 of 10 fall). In gps the same step leaves the network behind its
-# moving controllers (docs/design.md, "A constant step at 1.2 m/s"), so gps keeps the walker's.
-WALKER_FAST_LQR = {"kl_step": 0.05, "min_step_mult": 1.0}
+# lqr at 1.2 m/s: a KL step of 0.03 nats per time step whose multiplier may grow to 10 but not
+# sink below 1. With the walker's own C-step the multiplier sinks to its floor by iterations 12-17
+# and the distance stops growing (1.01-1.03 over 30 iterations); here it grows 1.05-1.09 with at
+# most 1 of 10 rollouts fallen on seeds 0-5 (a constant 0.05, the setting on walker-v0, let 2 of 10
+# fall on walker-v1). In gps a constant step leaves the network behind its moving controllers
+# (docs/design.md, "A constant step at 1.2 m/s", "On walker-v1"), so gps keeps the walker's.
+WALKER_FAST_LQR = {"kl_step": 0.03, "min_step_mult": 1.0, "max_step_mult": 10.0}
 WALKER_NET = {"policy.width": 256, "policy.depth": 3, "policy.steps": 4000, "policy.batch_size": 512,
               "policy.lr": 1e-3, "policy.weighting": "uniform", "policy.average": 0.5, "policy_buffer": 20}
 

@@ -197,7 +197,7 @@ def test_lqr_on_the_walker_must_keep_its_falls_under_a_tenth_while_its_distance_
 
 def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_target():
     """walker-fast is the walker with its cost at 1.2 m/s, in run directories of its own; lqr
-    gets the task's C-step settings as its own flags (walker-fast's own: a constant step); its
+    gets the task's C-step settings as its own flags (walker-fast's own: a small step that may grow); its
     lines count toward the walker's targets (one target per line, met when either section meets
     it), lqr's lines included."""
     spec = results.SPECS["walker-fast"]
@@ -206,10 +206,10 @@ def test_walker_fast_asks_the_cost_for_more_and_counts_toward_the_walker_s_targe
     lqr = results.algo_config("walker", "lqr")
     assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.2, 0.01, 1.0, 5)
     assert results.settings_flags(results.SPECS["walker"], "lqr") == "--lqr.kl-step 0.2 --lqr.max-step-mult 1"
-    # at 1.2 m/s lqr takes a constant step of 0.05 (the multiplier held at 1); gps keeps the walker's
+    # at 1.2 m/s lqr takes a step of 0.03 whose multiplier stays in [1, 10]; gps keeps the walker's
     lqr = results.algo_config("walker-fast", "lqr")
-    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.05, 1.0, 1.0, 5)
-    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.05 --lqr.max-step-mult 1 --lqr.min-step-mult 1"
+    assert (lqr.kl_step, lqr.min_step_mult, lqr.max_step_mult, lqr.samples) == (0.03, 1.0, 10.0, 5)
+    assert results.settings_flags(spec, "lqr") == "--lqr.kl-step 0.03 --lqr.max-step-mult 10 --lqr.min-step-mult 1"
     gps = results.algo_config("walker-fast", "gps")
     assert (gps.traj.kl_step, gps.policy.width, gps.nu) == (0.2, 256, 0.01)
     far = "last iteration: distance / the demonstration's: > 1"
