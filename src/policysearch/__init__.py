@@ -2,8 +2,9 @@
 
 Guided policy search under unknown dynamics (KL-constrained LQR on local linear
 models fitted with a GMM prior), guided policy search with neural-network policies (the
-paper's Algorithm 1 and its mirror-descent form), on MuJoCo tasks. Trust-region policy
-optimization and known-dynamics guided policy search are planned (see the README).
+paper's Algorithm 1 and its mirror-descent form), known-dynamics guided policy search from a
+demonstration, trust-region policy optimization (single path and vine) and paper 3's
+baselines (REPS, RWR, CEM, PILCO, iLQG), on MuJoCo tasks (see the README).
 
 Importing the package enables JAX's 64-bit mode: the LQR's Riccati recursion and
 the dynamics fits need float64. Networks that want float32 ask for it explicitly.

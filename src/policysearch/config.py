@@ -28,8 +28,9 @@ class ConfigError(InputError):
 
 def field_docs(cls: type) -> dict[str, str]:
     """The trailing `# comment` of each field line in a dataclass's source and its dataclass
-    bases' (its one-line docs, shown by `--help` and `policysearch tasks NAME`); {} when the
-    source is not available."""
+    bases' (its one-line docs, shown by `--help` and `policysearch tasks NAME`), or, for a
+    field line without one, the `#` comment lines right above it; {} when the source is not
+    available."""
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):  # a subclass's comment wins over its base's
         if not dataclasses.is_dataclass(klass):
@@ -38,10 +39,16 @@ def field_docs(cls: type) -> dict[str, str]:
             source = inspect.getsource(klass)
         except (OSError, TypeError):
             continue
+        above: list[str] = []
         for line in source.splitlines():
-            m = re.match(r"\s+(\w+)\s*:[^=#]+=[^#]*#\s*(.*)$", line)
-            if m:
-                docs[m.group(1)] = m.group(2).strip()
+            comment = re.match(r"\s+#\s?(.*)$", line)
+            if comment:
+                above.append(comment.group(1).strip())
+                continue
+            m = re.match(r"\s+(\w+)\s*:[^=#]+=[^#]*(?:#\s*(.*))?$", line)
+            if m and (m.group(2) or above):
+                docs[m.group(1)] = (m.group(2) or " ".join(above)).strip()
+            above = []
     return docs
 
 
@@ -532,8 +539,9 @@ class GPSConfig:
 class GPSKnownConfig(GPSConfig):
     """`gps-known`: guided policy search with the simulator as a known model (Levine & Koltun
     2013, 2014; docs/maths.md sec. 3.6): each condition's initial controller (the walker's
-    demonstration) is optimized by iLQR first; then `gps`'s iterations, with the local
-    dynamics taken from MuJoCo's derivatives along each controller's mean instead of a fit."""
+    demonstration), optionally optimized by iLQR first (`plan_iterations`; 0, the default,
+    keeps it as it is); then `gps`'s iterations, with the local dynamics taken from MuJoCo's
+    derivatives along each controller's mean instead of a fit."""
 
     traj: TrajConfig = TrajConfig(prior="none")  # KL step, initial controllers (no dynamics fit: no prior)
     planner: ILQRConfig = ILQRConfig()  # the initial trajectory optimization and the derivatives
