@@ -360,8 +360,8 @@ def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | No
         per = float(rows[-1][x]) - float(rows[-2][x]) if len(rows) > 1 else done
         more = 1 if per <= 0 else max(1, math.ceil((budget - done) / per))
         if len(rows) + more > MAX_ITERATIONS:
-            raise SpecError(f"a budget of {budget:,.0f} {x} needs about {len(rows) + more:,} iterations at {per:,g} {x} "
-                            f"per iteration; at most {MAX_ITERATIONS:,} are allowed: lower the budget")
+            raise SpecError(f"a budget of {budget:,.0f} {x} needs about {len(rows) + more:,} iterations at "
+                            f"{per:,g} {x} per iteration; at most {MAX_ITERATIONS:,} are allowed: lower the budget")
         more = more if chunk is None else min(chunk, more)
         train(dataclasses.replace(config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
         new = read_metrics(metrics)

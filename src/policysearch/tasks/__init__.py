@@ -544,7 +544,8 @@ def configure(name: str, overrides: Mapping[str, Any] | Iterable[str]) -> Any:
                 raise TaskOptionError(f"task option {item!r} is not KEY=VALUE")
             key, value = key.strip(), value.strip()
             if pairs.get(key, value) != value:
-                raise TaskOptionError(f"task option {key} is given twice, as {pairs[key]!r} and {value!r}; give it once")
+                raise TaskOptionError(f"task option {key} is given twice, as {pairs[key]!r} and {value!r}; "
+                                      "give it once")
             pairs[key] = value
         overrides = pairs
     if not overrides:
