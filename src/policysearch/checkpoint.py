@@ -128,7 +128,7 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     try:
         data = np.load(npz, allow_pickle=False)
         opened = isinstance(data, np.lib.npyio.NpzFile)
-        if not isinstance(data, np.lib.npyio.NpzFile):  # a lone .npy array under the npz name
+        if not opened:  # a lone .npy array under the npz name
             raise CheckpointError(f"checkpoint {npz} holds a single .npy array, not an npz archive")
         with data:
             stored = set(data.files) - {META_KEY}

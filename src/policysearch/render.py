@@ -172,11 +172,8 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
         raise rundir.RunDirError(f"cannot create the video's directory {rundir.describe(e)}") from None
     # Written next to the target and renamed over it: a failed or killed render leaves no half video.
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:  # a place that cannot be written is found here, before imageio and ffmpeg print their own errors
-        tmp.open("wb").close()
-    except OSError as e:
-        raise rundir.RunDirError(f"cannot write the video {path}: {e.strerror or e}") from None
     try:
+        tmp.open("wb").close()  # a place that cannot be written fails here, before imageio and ffmpeg print errors
         if path.suffix == ".gif":
             imageio.mimsave(tmp, list(video), duration=1000.0 / fps, loop=0)
         else:

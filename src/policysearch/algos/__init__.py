@@ -113,8 +113,8 @@ REGISTRY: dict[str, Entry] = {
         Entry("gps", "guided policy search (Levine & Abbeel 2014, Algorithm 1): a neural-network policy and "
               "controllers kept in agreement by multipliers on their KL", _config.GPSConfig, "policysearch.algos.gps"),
         Entry("gps-known", "guided policy search with the known model (Levine & Koltun 2013/2014): from the "
-              "demonstration (optionally improved by iLQR), gps with MuJoCo's derivatives as the dynamics", _config.GPSKnownConfig,
-              "policysearch.algos.gps_known"),
+              "demonstration (optionally improved by iLQR), gps with MuJoCo's derivatives as the dynamics",
+              _config.GPSKnownConfig, "policysearch.algos.gps_known"),
         Entry("trpo", "trust-region policy optimization of a neural-network policy from rewards, single-path "
               "(GAE) or vine (branch rollouts)", _config.TRPOConfig, "policysearch.algos.trpo"),
         Entry("cem", "baseline: the cross-entropy method on linear-Gaussian controllers (the elite fraction refitted)",
