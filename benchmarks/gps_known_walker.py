@@ -43,10 +43,12 @@ TASK = "walker-v0"
 
 
 def run(algo: str, seed: int, iterations: int, runs: Path, page_runs: Path, console: Console) -> list[dict]:
-    out, kept = runs / f"{algo}-s{seed}", _archive.DATA / "gps-known-walker" / f"{algo}-s{seed}"
     if algo == "gps":  # the results page's walker run of that version (mdgps is not run there: it falls)
         out = page_runs / f"{TASK}-gps-s{seed}"
         kept = _archive.DATA / "results" / out.name
+    else:
+        out = runs / f"{algo}-s{seed}"
+        kept = _archive.DATA / "gps-known-walker" / out.name
     cfg = TrainConfig(task=TASK, algo=algo, iterations=iterations, seed=seed, out=out,
                       algo_config=results.algo_config("walker", algo))
     rows, trained = _archive.rows_of(cfg, kept, iterations)

@@ -467,7 +467,7 @@ class WalkerV1(Walker):
 
     version = 1
     demo_file = "walker_demo_v1.npz"
-    demo_planner: ClassVar[GaitConfig] = GaitConfig(outlier_factor=50.0)
+    demo_planner: ClassVar[GaitConfig] = Walker.push_planner  # the push plans' settings, outlier_factor 50
 
 
 class PhasePolicy:
