@@ -72,6 +72,38 @@ def test_backward_pass_solves_a_linear_quadratic_problem_exactly(regularize):
 
 
 @pytest.mark.parametrize("regularize", ["control", "state"])
+@pytest.mark.parametrize("mu", [0.5, 10.0, 100.0])
+def test_the_predicted_change_is_the_models_own_under_regularized_gains(regularize, mu):
+    """With mu > 0 the gains are not the optimum's, but alpha dV[0] + alpha^2 dV[1] is still
+    exactly what they change the quadratic model by, at every step size alpha (the line
+    search's yardstick)."""
+    rng = np.random.default_rng(2)
+    A, B, Q, R, q, r = _lq_problem(rng, T=8)
+    T, nS, dU = B.shape
+    x0 = rng.normal(size=nS)
+    xn, un = _simulate(A, B, x0, lambda t, x: np.zeros(dU))
+    g = ilqr.backward(A, B, np.einsum("tij,tj->ti", Q, xn) + q, r, Q, np.zeros((T, dU, nS)), R, mu=mu,
+                      regularize=regularize)
+    assert g.ok
+    for alpha in (1.0, 0.5, 0.125):
+        xg, ug = _simulate(A, B, x0, lambda t, x: un[t] + alpha * g.k[t] + g.K[t] @ (x - xn[t]))
+        change = _cost(xg, ug, Q, R, q, r) - _cost(xn, un, Q, R, q, r)
+        np.testing.assert_allclose(change, alpha * g.dV[0] + alpha**2 * g.dV[1], rtol=1e-9)
+    assert g.dV[0] + g.dV[1] > ilqr.backward(A, B, np.einsum("tij,tj->ti", Q, xn) + q, r, Q, np.zeros((T, dU, nS)),
+                                             R, mu=0.0).dV.sum()  # a regularized step falls less than the optimum
+
+
+def test_state_regularization_reaches_the_last_step():
+    rng = np.random.default_rng(3)
+    A, B, Q, R, q, r = _lq_problem(rng)
+    T, nS, dU = B.shape
+    R[-1] = 0.0  # no action cost at the last step: its Q_uu is singular without regularization
+    args = (A, B, q, r, Q, np.zeros((T, dU, nS)), R)
+    assert not ilqr.backward(*args, mu=0.0, regularize="state").ok
+    assert ilqr.backward(*args, mu=1.0, regularize="state").ok and ilqr.backward(*args, mu=1.0).ok
+
+
+@pytest.mark.parametrize("regularize", ["control", "state"])
 def test_backward_pass_reports_an_indefinite_problem(regularize):
     rng = np.random.default_rng(1)
     A, B, Q, R, q, r = _lq_problem(rng)
@@ -236,6 +268,30 @@ def test_ilqr_stops_without_descent_at_the_largest_regularization_and_keeps_its_
     assert float(np.sum(res.traj.cost)) == min(res.costs)
     u_star = _lq_optimum(task, np.array([1.0, 0.5]))
     np.testing.assert_allclose(res.traj.U[:, 0], u_star, atol=1e-4 * np.abs(u_star).max())
+
+
+def test_ilqr_that_cannot_descend_says_so_at_the_default_tolerance_and_keeps_its_plan(monkeypatch):
+    """Wrong derivatives (B's sign flipped): no step lowers the cost. A large mu shrinks the
+    predicted fall below tol |cost| long before mu_max, which must not read as converged."""
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(mu_max=1e6, threads=1))
+    true_linearize = plant.linearize
+    monkeypatch.setattr(plant, "linearize", lambda traj, t0=0: (lambda A, B, G: (A, -B, G))(*true_linearize(traj, t0)))
+    res = ilqr.optimize(plant, np.zeros((task.T, 1)), iterations=50)
+    assert res.reason == "no_descent" and res.iterations == 1, (res.reason, res.iterations)
+    assert res.costs[0] == res.costs[-1]
+
+
+def test_a_diverged_rollout_repeats_its_last_state_within_bounds():
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    V = np.full((task.T, 1), 50.0)  # pushes the mass far beyond max_abs_state
+    task.max_abs_state = 3.0
+    traj = plant.rollout(V)
+    assert traj.diverged and np.all(np.isfinite(traj.states))
+    i = np.flatnonzero(np.all(traj.X == traj.X[-1], axis=1))[0]  # the last step within bounds
+    assert 0 < i < task.T - 1 and np.all(traj.states[i:] == traj.states[i])
+    assert traj.states[-1, 0] > 0  # MuJoCo's time: a state, not zeros (a restart from it goes on)
 
 
 def test_ilqr_swings_a_torque_limited_pendulum_up():

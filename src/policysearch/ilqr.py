@@ -208,8 +208,8 @@ class Plant:
             states[t] = self.get()
             x = self.x()
             if not np.all(np.isfinite(x)) or np.any(np.abs(x) > task.max_abs_state):
-                diverged = True
-                X[t:], Vs[t:] = X[max(t - 1, 0)], 0.0
+                diverged = True  # the rest repeats the last state within bounds (never zeros: a restart
+                X[t:], Vs[t:], states[t:] = X[max(t - 1, 0)], 0.0, states[max(t - 1, 0)]  # from them goes on)
                 break
             X[t] = x
             if policy is not None:
@@ -326,11 +326,37 @@ def _lm_backward(A, B, ls, lu, lss, lus, luu, mu):
     F = jnp.concatenate([A, B], 2)
     dyn = LinearDynamics(F, jnp.zeros((T, nS)), jnp.zeros((T, nS, nS)), jnp.zeros(nS), jnp.eye(nS))
     bw = lqr.backward(C, c, dyn)
-    v_next = jnp.concatenate([bw.v[1:], jnp.zeros((1, nS))])  # the value's gradient at t + 1
-    Qu = lu + jnp.einsum("tsu,ts->tu", B, v_next)
-    Quu = bw.Quu - mu * jnp.eye(dU)
-    dV = jnp.stack([jnp.sum(bw.k * Qu), 0.5 * jnp.einsum("tu,tuv,tv->", bw.k, Quu, bw.k)])
-    return bw.K, bw.k, dV, bw.fail_t
+    return bw.K, bw.k, _predicted_change(A, B, ls, lu, lss, lus, luu, bw.K, bw.k), bw.fail_t
+
+
+@jax.jit
+def _predicted_change(A, B, ls, lu, lss, lus, luu, K, k):
+    """dV [2] such that the gains (K, k) change the unregularized quadratic model by exactly
+    alpha dV[0] + alpha^2 dV[1] under du = alpha k + K ds, whatever regularization made them.
+
+    The value of those gains is propagated, not the optimum's (Tassa et al. 2012, eq. 11, whose
+    sum_t alpha k^T Q_u + alpha^2/2 k^T Q_uu k is exact at alpha = 1 only: its Q_u holds the
+    alpha = 1 value). Its gradient is affine in alpha, V_s = V_s^0 + alpha V_s^1 with
+    V_s^0 = Q_s^0 + K^T Q_u^0 and V_s^1 = (A + B K)^T V_s^1' + (K^T Q_uu + Q_us^T) k, so that
+    dV[0] = sum k^T Q_u^0 and dV[1] = sum k^T B^T V_s^1' + 1/2 k^T Q_uu k; V_ss does not depend
+    on alpha. (`lqr.backward`'s own value function is the regularized problem's, whose Q_u and
+    Q_uu would mispredict the change once mu > 0.)"""
+    nS = A.shape[1]
+
+    def step(carry, inp):
+        V0, V1, Vss = carry
+        A_t, B_t, ls_t, lu_t, lss_t, lus_t, luu_t, K_t, k_t = inp
+        Qs, Qu = ls_t + A_t.T @ V0, lu_t + B_t.T @ V0
+        Qss, Qus, Quu = lss_t + A_t.T @ Vss @ A_t, lus_t + B_t.T @ Vss @ A_t, luu_t + B_t.T @ Vss @ B_t
+        d = jnp.stack([k_t @ Qu, k_t @ B_t.T @ V1 + 0.5 * k_t @ Quu @ k_t])
+        V1 = (A_t + B_t @ K_t).T @ V1 + (K_t.T @ Quu + Qus.T) @ k_t
+        V0 = Qs + K_t.T @ Qu
+        Vss = Qss + K_t.T @ Quu @ K_t + K_t.T @ Qus + Qus.T @ K_t
+        return (V0, V1, 0.5 * (Vss + Vss.T)), d
+
+    zero = jnp.zeros(nS)
+    _, dV = jax.lax.scan(step, (zero, zero, jnp.zeros((nS, nS))), (A, B, ls, lu, lss, lus, luu, K, k), reverse=True)
+    return jnp.sum(dV, axis=0)
 
 
 def backward(A, B, ls, lu, lss, lus, luu, mu: float, regularize: str = "control") -> Gains:
@@ -357,29 +383,26 @@ def _state_backward(A, B, ls, lu, lss, lus, luu, mu: float) -> Gains:
     k, K = np.zeros((T, dU)), np.zeros((T, dU, nS))
     Vs, Vss = np.zeros(nS), np.zeros((nS, nS))
     dV = np.zeros(2)
-    for t in range(T - 1, -1, -1):
-        if t == T - 1:
-            Qs, Qu, Qss, Qus, Quu = ls[t], lu[t], lss[t], lus[t], luu[t]
-            Qus_reg, Quu_reg = Qus, Quu
-        else:
-            Qs = ls[t] + A[t].T @ Vs
-            Qu = lu[t] + B[t].T @ Vs
-            Qss = lss[t] + A[t].T @ Vss @ A[t]
-            Qus = lus[t] + B[t].T @ Vss @ A[t]
-            Quu = luu[t] + B[t].T @ Vss @ B[t]
-            Qus_reg = Qus + mu * B[t].T @ A[t]
-            Quu_reg = Quu + mu * B[t].T @ B[t]
+    for t in range(T - 1, -1, -1):  # the last step's successor has no cost (V = 0), but mu acts there too
+        Qs = ls[t] + A[t].T @ Vs
+        Qu = lu[t] + B[t].T @ Vs
+        Qss = lss[t] + A[t].T @ Vss @ A[t]
+        Qus = lus[t] + B[t].T @ Vss @ A[t]
+        Quu = luu[t] + B[t].T @ Vss @ B[t]
+        Qus_reg = Qus + mu * B[t].T @ A[t]
+        Quu_reg = Quu + mu * B[t].T @ B[t]
         try:
             L = np.linalg.cholesky(0.5 * (Quu_reg + Quu_reg.T))
         except np.linalg.LinAlgError:
             return Gains(k, K, dV, False)
         k[t] = -np.linalg.solve(L.T, np.linalg.solve(L, Qu))
         K[t] = -np.linalg.solve(L.T, np.linalg.solve(L, Qus_reg))
-        dV += np.array([k[t] @ Qu, 0.5 * k[t] @ Quu @ k[t]])
         Vs = Qs + K[t].T @ Quu @ k[t] + K[t].T @ Qu + Qus.T @ k[t]
         Vss = Qss + K[t].T @ Quu @ K[t] + K[t].T @ Qus + Qus.T @ K[t]
         Vss = 0.5 * (Vss + Vss.T)
-    return Gains(k, K, dV, bool(np.all(np.isfinite(k)) and np.all(np.isfinite(K))))
+    ok = bool(np.all(np.isfinite(k)) and np.all(np.isfinite(K)))
+    dV = np.asarray(_predicted_change(*(jnp.asarray(a) for a in (A, B, ls, lu, lss, lus, luu, K, k)))) if ok else dV
+    return Gains(k, K, dV, ok)
 
 
 def _grow(config: Config, s: Schedule) -> Schedule:
@@ -422,7 +445,11 @@ def iterate(plant: Plant, traj: Trajectory, schedule: Schedule, start: np.ndarra
     while True:
         gains = backward(A, B, ls, lv, lss, lvs, lvv, schedule.mu, config.regularize)
         if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
-            return Step(traj, None, G, schedule, np.nan, "converged", steps)
+            # A large mu shrinks any step (and its predicted fall, as |Q_u|^2 / mu): converged only
+            # when the unregularized step predicts no fall either (Tassa et al. ask mu near 0)
+            plain = gains if schedule.mu == 0 else backward(A, B, ls, lv, lss, lvs, lvv, 0.0, config.regularize)
+            if plain.ok and -(plain.dV[0] + plain.dV[1]) < config.tol * abs(J):
+                return Step(traj, None, G, schedule, np.nan, "converged", steps)
         if gains.ok:
             for j in range(config.backtracks):
                 alpha = 0.5**j

@@ -98,7 +98,10 @@ def init(config: Config, task, key: jax.Array) -> State:
         start = _mean_rollout(plant, c0)
         res = ilqr.optimize(plant, start.V, config.plan_iterations)
         steps += task.T + res.model_steps
-        gains, G = ilqr.feedback(plant, res.traj, res.schedule)
+        if res.reason == "diverged":  # the initial controller's mean rollout leaves the model's range: kept
+            ctrls.append(c0)
+            continue
+        gains, G = ilqr.feedback(plant, res.traj)  # from mu_init: a plan stopped past mu_max has ~no feedback there
         if gains.ok:
             ctrls.append(_as_controller(plant, res.traj, gains.K, G, S0))
         else:  # no positive-definite feedback at any mu: the initial gains around the plan

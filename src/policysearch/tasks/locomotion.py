@@ -413,7 +413,8 @@ class Walker(Demonstrated, LeggedLocomotion):
         gait_cfg = self.push_planner if gait is None else gait
         settings = {k: v for k, v in dataclasses.asdict(self.config).items()
                     if not k.startswith(("train", "test")) and k != "push_init"}
-        key = {"plan": 1, "model_sha256": model_digest(self.xml), "task": settings,
+        # "plan": the planner's own version (2: iLQR's exact predicted change and convergence rule)
+        key = {"plan": 2, "model_sha256": model_digest(self.xml), "task": settings,
                "condition": dataclasses.asdict(condition) | {"name": None}, "gait": dataclasses.asdict(gait_cfg),
                "mujoco": mujoco.__version__}
         blob = json.dumps(key, sort_keys=True, default=str)
