@@ -54,6 +54,8 @@ def test_tasks_and_algos_list_what_exists():
         (["train", "--algo", "cem-net", "--cem-net.policy.augment", "2"], "no controller labels a perturbed state"),
         (["train", "--task", "hopper", "--task-options", "healthy_z=2,1"], "healthy_z=2.0,1.0 is not a range"),
         (["bench", str(SPECS / "paper3-figure1.toml"), "--serial", "--address", "auto"], "give one of them"),
+        (["train", "--out", ""], "option --out was given an empty value"),  # tyro would read "" as "."
+        (["render", "--out=", "--task", "pointmass"], "option --out was given an empty value"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):

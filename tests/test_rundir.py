@@ -213,12 +213,13 @@ def test_a_run_refuses_to_write_through_a_link(tmp_path, name):
     assert outside.read_text() == "precious"
 
 
-@pytest.mark.parametrize("out", ["", "."])
-def test_the_current_directory_is_not_a_run_directory(tmp_path, out):
+@pytest.mark.parametrize("out, needle", [("", "option --out was given an empty value"),
+                                         (".", "is the current directory")])
+def test_the_current_directory_is_not_a_run_directory(tmp_path, out, needle):
     (tmp_path / "keep.txt").write_text("mine")
     r = subprocess.run([sys.executable, "-m", "policysearch.cli", "train", "--iterations", "1", "--out", out],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    one_line_exit_2(r, "is the current directory")
+    one_line_exit_2(r, needle)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
 
 
@@ -283,7 +284,7 @@ def _damage(out: Path, how: str) -> None:
     ("truncated checkpoint", "checkpoint.npz is not a readable npz archive"),
     ("empty checkpoint", "checkpoint.npz is not a readable npz archive"),
     ("random bytes", "checkpoint.npz is not a readable npz archive"),
-    ("no config.json", "has a checkpoint but no config.json"),
+    ("no config.json", "has a run's files but no config.json"),
     ("config.json a list", "config.json holds a JSON list"),
     ("config.json invalid", "config.json is not valid JSON"),
     ("last metrics row cut", "metrics.csv: the row of iteration 1 has "),

@@ -12,11 +12,10 @@ is resumed or read as usual, never replaced by the kept copy.
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-from policysearch import checkpoint
+from policysearch import checkpoint, rundir
 from policysearch.config import TrainConfig
 
 FILES = ("config.json", "metrics.csv")
@@ -31,13 +30,16 @@ def keep(out: Path, kept: Path, root: Path | None = None) -> bool:
     if not all((out / f).is_file() for f in FILES):
         return False
     kept.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(out / "metrics.csv", kept / "metrics.csv")
     config = json.loads((out / "config.json").read_text())
     root = (Path.cwd() if root is None else Path(root)).resolve()
     where = Path(str(config.get("out", ""))).resolve()
     if where.is_relative_to(root):
         config["out"] = str(where.relative_to(root))
-    (kept / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    # each file replaced whole (a reader never sees half of one), the old settings removed first so
+    # that a kill between the two never pairs new rows with old settings
+    (kept / "config.json").unlink(missing_ok=True)
+    rundir.write_bytes(kept / "metrics.csv", (out / "metrics.csv").read_bytes())
+    rundir.write_text(kept / "config.json", json.dumps(config, indent=2) + "\n")
     return True
 
 

@@ -118,9 +118,18 @@ def _with_flag(message: str, args: list[str]) -> str:
     return f"{message} ({typed[0]})"
 
 
+def _check_empty_values(args: list[str]) -> None:
+    """An option given an empty string (`--out ""`, `--out=`) is refused by name: tyro would read
+    an empty path as ".", and no setting of the project means anything by an empty value."""
+    for i, a in enumerate(args):
+        if a.startswith("--") and (a.endswith("=") or ("=" not in a and i + 1 < len(args) and args[i + 1] == "")):
+            _fail(f"option {a.rstrip('=')} was given an empty value; give it one (see --help)")
+
+
 def _config(cls, args: list[str], prog: str):
     """Parses a command's config dataclass; None after printing --help."""
     _check_flags(args, cls)
+    _check_empty_values(args)
     if any(a in ("-h", "--help") for a in args):
         import tyro
 

@@ -727,7 +727,7 @@ class TrainConfig:
     algo: str = "lqr"  # algorithm (see `policysearch algos`)
     iterations: int = 10  # iterations to run in total (a resumed run continues up to this)
     seed: int = 0  # seeds sampling noise and every random choice of the algorithm
-    out: Path | None = None  # run directory (default: runs/TASK-ALGO, e.g. runs/reacher2d-lqr)
+    out: Path | None = None  # run directory (None: runs/TASK-ALGO, e.g. runs/reacher2d-lqr)
     resume: bool = True  # continue from out/checkpoint when it exists
     sampler: SamplerConfig = SamplerConfig()
     algo_config: Any = None
@@ -782,7 +782,7 @@ class RenderConfig:
     with mean actions (no exploration noise, as `eval`) unless --noise."""
 
     out: Path  # video file, .mp4 or .gif
-    # task id; default: the run's task (which must be named when it imports code: module:Class,
+    # task id; None: the run's task (which must be named when it imports code: module:Class,
     # file.py:Class), else reacher2d
     task: str | None = None
     task_options: tuple[str, ...] = ()  # task settings as KEY=VALUE (without --run; a run brings its own)
@@ -815,16 +815,15 @@ class BenchConfig:
 
     spec: Path  # the SPEC file (.toml)
     out: Path = Path("runs/bench")  # run directories go to OUT/NAME/TASK/VARIANT/sSEED
-    address: str | None = None  # a Ray cluster ("auto", "ray://HOST:PORT"); default: this machine
+    address: str | None = None  # a Ray cluster ("auto", "ray://HOST:PORT"); None: Ray on this machine
     serial: bool = False  # run the jobs one after another in this process, without Ray
-    write: Path | None = None  # the results page (default: OUT/NAME/results.md; figures beside it in img/)
+    write: Path | None = None  # the results page (None: OUT/NAME/results.md; figures beside it in img/)
     # copy each finished job's config.json and metrics.csv to KEEP/NAME/TASK/VARIANT/sSEED, and read a job
     # from there when its run directory has no checkpoint (same settings, budget reached)
     keep: Path | None = None
-    # run and show only these of the SPEC's tasks / variant labels (default: all of them)
-    tasks: tuple[str, ...] = ()
-    variants: tuple[str, ...] = ()
-    seeds: tuple[int, ...] = ()  # run and show only these of the SPEC's seeds (default: all of them)
+    tasks: tuple[str, ...] = ()  # run and show only these of the SPEC's tasks (none given: all of them)
+    variants: tuple[str, ...] = ()  # run and show only these of the SPEC's variant labels (none given: all)
+    seeds: tuple[int, ...] = ()  # run and show only these of the SPEC's seeds (none given: all of them)
 
     def __post_init__(self):
         _check_types("", self)

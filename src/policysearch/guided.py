@@ -54,6 +54,11 @@ class NetworkPolicy:
         self._host = pol.host_mean(config, params) if host else None
         self.rowwise = host  # the sampler may pass only the running rows (the jitted call keeps the whole batch)
 
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The network's arrays and its whitening, by path (`eval` checks them for NaN)."""
+        leaves = jax.tree_util.tree_leaves_with_path(self._params)
+        return {jax.tree_util.keystr(path).lstrip("."): np.asarray(a) for path, a in leaves}
+
     def mean(self, x) -> np.ndarray:
         """mu(o(x)) for states x [..., dX]. NumPy in and out: the jitted call converts its
         arguments itself, faster than a device_put per step (docs/design.md, "trpo")."""
