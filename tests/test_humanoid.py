@@ -34,6 +34,22 @@ def test_each_condition_has_its_own_terrain_flat_at_the_start(task):
     assert flat.model(flat.train_conditions[0]).hfield_data.max() == 0.0
 
 
+def test_terrain_smoothing_is_scipys_gaussian_filter_bit_for_bit():
+    """smooth_wrap replaces scipy.ndimage.gaussian_filter(mode="wrap") (half a second to import)."""
+    from scipy.ndimage import gaussian_filter
+
+    from policysearch.tasks.humanoid import smooth_wrap
+
+    rng = np.random.default_rng(0)
+    shapes = [(161, 481), (5, 7), (1, 30)] + [tuple(rng.integers(2, 90, 2)) for _ in range(30)]
+    for i, shape in enumerate(shapes):
+        z = rng.normal(size=shape)
+        sigmas = (3.2, 10.0) if i == 0 else tuple(rng.uniform(0.0, 12.0, 2))  # radius > size, too
+        np.testing.assert_array_equal(smooth_wrap(z, sigmas), gaussian_filter(z, sigmas, mode="wrap"))
+    z = rng.normal(size=(9, 11))
+    np.testing.assert_array_equal(smooth_wrap(z, (0.0, 2.0)), gaussian_filter(z, (0.0, 2.0), mode="wrap"))
+
+
 def test_cost_terms_at_the_standing_pose(task):
     x = jnp.asarray(task.initial_state(task.train_conditions[0]))
     terms = {k: float(v) for k, v in task.terms(x, jnp.zeros(task.dU), 0).items()}

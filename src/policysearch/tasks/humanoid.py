@@ -81,18 +81,41 @@ class HumanoidRunConfig:
                      positive=("terrain_scale", "push_duration"), intervals=("healthy_z",))
 
 
+def smooth_wrap(z: np.ndarray, sigmas: tuple[float, ...], truncate: float = 4.0) -> np.ndarray:
+    """z [n0, n1, ...] convolved along each axis with a Gaussian of std sigmas[axis] (in grid
+    cells), truncated at `truncate` stds and normalized, the array wrapping around at its edges.
+
+    The same numbers as SciPy's `ndimage.gaussian_filter(z, sigmas, mode="wrap")` to the last
+    bit (the same kernel, and the taps summed in the same order: the outermost pair first), in
+    NumPy: importing scipy.ndimage takes half a second, which every `policysearch tasks` paid
+    when it built the humanoid's model.
+    """
+    out = np.asarray(z, np.float64)
+    for axis, sigma in enumerate(sigmas):
+        if sigma <= 1e-15:  # as SciPy: no smoothing along this axis
+            continue
+        radius = int(truncate * float(sigma) + 0.5)
+        phi = np.exp(-0.5 / (sigma * sigma) * np.arange(-radius, radius + 1) ** 2)
+        w = phi / phi.sum()
+        n = out.shape[axis]
+        line = np.moveaxis(out, axis, 0)
+        padded = line[np.arange(-radius, n + radius) % n]  # padded[radius + i] = line[i mod n]
+        acc = line * w[radius]
+        for j in range(radius, 0, -1):  # line[i + j] + line[i - j], as views of the padded copy
+            acc = acc + (padded[radius + j:radius + j + n] + padded[radius - j:radius - j + n]) * w[radius + j]
+        out = np.moveaxis(acc, 0, axis)
+    return out
+
+
 def terrain(config: HumanoidRunConfig, seed: int, nrow: int, ncol: int) -> np.ndarray:
     """Height-field elevations [nrow, ncol] in m (rows along y, columns along x): smoothed
     Gaussian noise scaled to [0, terrain_height], ramped to 0 within flat_start of x = 0."""
-    from scipy.ndimage import gaussian_filter  # here: listing tasks need not load SciPy
-
     if config.terrain_height == 0:
         return np.zeros((nrow, ncol))
     rng = np.random.default_rng(seed)
     dx = (X_RANGE[1] - X_RANGE[0]) / (ncol - 1)
     dy = (Y_RANGE[1] - Y_RANGE[0]) / (nrow - 1)
-    z = gaussian_filter(rng.normal(size=(nrow, ncol)), (config.terrain_scale / dy, config.terrain_scale / dx),
-                        mode="wrap")
+    z = smooth_wrap(rng.normal(size=(nrow, ncol)), (config.terrain_scale / dy, config.terrain_scale / dx))
     z = (z - z.min()) / max(z.max() - z.min(), 1e-12)
     x = np.linspace(*X_RANGE, ncol)
     ramp = np.clip((np.abs(x) - config.flat_start) / config.terrain_scale, 0.0, 1.0)
