@@ -98,3 +98,41 @@ def test_render_shows_the_network_on_the_test_conditions(gps_run, tmp_path):
     r = cli("render", "--run", lqr_run, "--conditions", "test", "--out", tmp_path / "u.gif")
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "train conditions only" in lines[0], r.stderr
+
+
+def test_eval_samples_many_episodes_in_chunks_with_the_same_result(tmp_path, monkeypatch):
+    import policysearch.run as run
+
+    out = train(TrainConfig(task="reacher2d", algo="lqr", iterations=1, seed=0, out=tmp_path / "lqr"))
+    whole = evaluate(EvalConfig(run=out, noise=True, episodes=4))
+    monkeypatch.setattr(run, "EVAL_CHUNK", 4)  # one chunk: the key itself, as before chunks existed
+    assert evaluate(EvalConfig(run=out, noise=True, episodes=4)) == whole
+    monkeypatch.setattr(run, "EVAL_CHUNK", 3)  # chunks of 3 and 1 episodes
+    chunked = evaluate(EvalConfig(run=out, noise=True, episodes=4))
+    assert chunked == evaluate(EvalConfig(run=out, noise=True, episodes=4))  # deterministic
+    assert chunked["train_metric"] != whole["train_metric"]  # the second chunk's noise is its own
+    assert chunked["train_metric"] == pytest.approx(whole["train_metric"], rel=0.5)
+    mean = evaluate(EvalConfig(run=out, episodes=5))  # no noise: chunks of 3 and 2 episodes alike
+    monkeypatch.setattr(run, "EVAL_CHUNK", 100)
+    metrics = lambda r: [c["metric"] for c in r["conditions"]]  # noqa: E731
+    assert metrics(evaluate(EvalConfig(run=out, episodes=5))) == pytest.approx(metrics(mean), rel=1e-12)
+
+
+def test_eval_and_render_refuse_a_checkpoint_whose_policy_holds_nan(gps_run, tmp_path):
+    import numpy as np
+
+    lqr_run = train(TrainConfig(task="reacher2d", algo="lqr", iterations=1, seed=0, out=tmp_path / "lqr"))
+    for run, array in ((lqr_run, "traj.ctrl.K"), (gps_run, None)):
+        bad = tmp_path / f"nan-{run.name}"
+        bad.mkdir()
+        (bad / "config.json").write_bytes((run / "config.json").read_bytes())
+        with np.load(run / "checkpoint.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+        name = array or next(k for k in arrays if k.startswith("policy") and arrays[k].ndim == 2)
+        arrays[name] = np.full_like(arrays[name], np.nan)
+        np.savez(bad / "checkpoint.npz", **arrays)
+        for args in (["eval", bad], ["render", "--run", bad, "--out", tmp_path / "v.gif"]):
+            r = cli(*args)
+            lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+            assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+            assert "NaN or inf" in lines[0] and "checkpoint is damaged" in lines[0], lines

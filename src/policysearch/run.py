@@ -24,6 +24,7 @@ import math
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -324,39 +325,32 @@ def metrics_columns(algo: algos.Algorithm, algo_cfg, task) -> list[str]:
     return columns + [c for c in RUNNER_TIMINGS if c != "time/eval_s" or algo.evaluate is not None]
 
 
+def check_same_run(cfg: TrainConfig, task=None) -> None:
+    """Raises ConfigMismatchError unless the run in cfg.out has cfg's settings (its config.json
+    as resuming compares them, `config_differences`), RunDirError when it has no readable
+    config.json. `task`: cfg's task, when already made."""
+    out = Path(cfg.out)
+    saved = _read_config(out / "config.json", "resume from")
+    task = preflight(cfg, memory=False)[1] if task is None else task
+    diff = config_differences(cfg, saved, task)
+    if diff:
+        was, now = str(saved.get("task", "")), str(resolved_config(cfg, task).get("task", ""))
+        if was != now and tasks.unversioned(was) == tasks.unversioned(now):  # a newer version of its task
+            raise ConfigMismatchError(f"{out} holds a run of {was}, and --task {cfg.task} is now {now}; pass "
+                                      f"--task {was} to resume it (or a new --out to start one on {now})")
+        raise ConfigMismatchError(
+            f"{out} holds a run with a different configuration ({'; '.join(diff)}); pass a new --out or "
+            "--no-resume to start over in it"
+        )
+
+
 def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, console: Console) -> Path:
     algo_cfg = cfg.algo_config
     resolved = resolved_config(cfg, task)
     ckpt = out / "checkpoint"
     metrics_path = out / "metrics.csv"
     columns = metrics_columns(algo, algo_cfg, task)
-
-    with _progress_logged(console):  # e.g. the walker's push-recovery plans take minutes
-        state = algo.init(algo_cfg, task, _key(cfg.seed))
-    _check_finite(state, "the initial state")
-    wall = 0.0
-    if cfg.resume and checkpoint.exists(ckpt):
-        saved = _read_config(out / "config.json", "resume from")
-        diff = config_differences(cfg, saved, task)
-        if diff:
-            was, now = str(saved.get("task", "")), str(resolved.get("task", ""))
-            if was != now and tasks.unversioned(was) == tasks.unversioned(now):  # a newer version of its task
-                raise ConfigMismatchError(f"{out} holds a run of {was}, and --task {cfg.task} is now {now}; pass "
-                                          f"--task {was} to resume it (or a new --out to start one on {now})")
-            raise ConfigMismatchError(
-                f"{out} holds a run with a different configuration ({'; '.join(diff)}); pass a new --out or "
-                "--no-resume to start over in it"
-            )
-        state, meta = checkpoint.load(ckpt, state)
-        rows = _resumable_rows(out, state, meta)
-        wall = float(meta["wall_s"])
-        console.print(f"[bold]resuming[/] {out} at iteration {int(state.iteration)}")
-    else:
-        if cfg.resume:
-            _refuse_results_without_checkpoint(out)
-        for name in ("checkpoint.npz", "checkpoint.json", "learning_curve.png"):  # starting over
-            rundir.remove(out / name)
-        rows = []
+    state, rows, wall = _start(cfg, algo, task, out, console)
     # metrics.csv first: a run killed between the two writes has no rows and no checkpoint,
     # which the next run may start over in (see _refuse_results_without_checkpoint).
     _write_metrics(metrics_path, columns, rows)
@@ -378,41 +372,11 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
             bar = progress.add_task(f"{task.id} {cfg.algo}", total=cfg.iterations, completed=start, status="")
             for it in range(start, cfg.iterations):
                 t0 = time.perf_counter()
-                key, collect_key = jax.random.split(state.key)
-                state = state._replace(key=key)
-                batch = algo.collect(algo_cfg, task, state, sampler, collect_key)
-                t_sample = time.perf_counter() - t0
-                try:
-                    state, metrics = algo.step(algo_cfg, task, state, batch)
-                except algos.AlgorithmError as e:
-                    raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
-                if algo.evaluate is not None:
-                    t_eval = time.perf_counter()
-                    metrics = {**metrics, **algo.evaluate(algo_cfg, task, state, sampler)}
-                    metrics["time/eval_s"] = round(time.perf_counter() - t_eval, 4)
+                state, row = _iteration(algo, algo_cfg, task, state, sampler, it, ckpt)
                 wall += time.perf_counter() - t0
-                row = {
-                    "iteration": int(state.iteration),
-                    "samples": int(state.samples),
-                    "env_steps": int(state.env_steps),
-                    "wall_s": round(wall, 4),
-                    "time/sample_s": round(t_sample, 4),
-                    **metrics,
-                }
+                row["wall_s"] = round(wall, 4)
                 rows.append(row)
-                # The row first, then the checkpoint: a kill between them leaves a row past the
-                # checkpoint, which the resumed run drops and recomputes identically.
-                _write_metrics(metrics_path, columns, rows)
-                with _interrupts_deferred():  # the checkpoint and the count that reports it change together
-                    try:
-                        checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall,
-                                                      "task": task.id})
-                    except rundir.RunDirError:  # e.g. a full disk: take the row back, so the run resumes
-                        rows.pop()
-                        with contextlib.suppress(rundir.RunDirError):
-                            _write_metrics(metrics_path, columns, rows)
-                        raise
-                    _ACTIVE["saved"] = int(state.iteration)
+                _save(ckpt, state, wall, task, metrics_path, columns, rows)
                 status = "  ".join(f"{label} {_number(row.get(col))}" for label, col in headline)
                 if row.get("events"):
                     status += f"  [yellow]{row['events']}[/]"
@@ -426,6 +390,62 @@ def _train_locked(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, cons
     console.print(_summary_table(rows, headline, num_conditions, task.metric_name, width=console.width))
     console.print(f"wrote {metrics_path}, {out / 'learning_curve.png'}, {out / 'config.json'}")
     return out
+
+
+def _start(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, console: Console) -> tuple[Any, list, float]:
+    """The state to train from, the metrics rows it has and its wall time: the checkpoint's with
+    --resume where there is one (the same run's, checked), else a new state (the run directory's
+    earlier checkpoint and plot removed)."""
+    ckpt = out / "checkpoint"
+    with _progress_logged(console):  # e.g. the walker's push-recovery plans take minutes
+        state = algo.init(cfg.algo_config, task, _key(cfg.seed))
+    _check_finite(state, "the initial state")
+    if cfg.resume and checkpoint.exists(ckpt):
+        check_same_run(cfg, task)
+        state, meta = checkpoint.load(ckpt, state)
+        console.print(f"[bold]resuming[/] {out} at iteration {int(state.iteration)}")
+        return state, _resumable_rows(out, state, meta), float(meta["wall_s"])
+    if cfg.resume:
+        _refuse_results_without_checkpoint(out)
+    for name in ("checkpoint.npz", "checkpoint.json", "learning_curve.png"):  # starting over
+        rundir.remove(out / name)
+    return state, [], 0.0
+
+
+def _iteration(algo: algos.Algorithm, algo_cfg, task, state, sampler, it: int, ckpt: Path) -> tuple[Any, dict]:
+    """Iteration it + 1: collect, step, evaluate. Returns (state, its metrics row), the row's
+    wall_s left None in its place among the columns for the caller, which times the whole iteration."""
+    t0 = time.perf_counter()
+    key, collect_key = jax.random.split(state.key)
+    state = state._replace(key=key)
+    batch = algo.collect(algo_cfg, task, state, sampler, collect_key)
+    t_sample = time.perf_counter() - t0
+    try:
+        state, metrics = algo.step(algo_cfg, task, state, batch)
+    except algos.AlgorithmError as e:
+        raise RunError(f"iteration {it + 1}: {e}; state of iteration {it} saved in {ckpt}.npz") from None
+    if algo.evaluate is not None:
+        t_eval = time.perf_counter()
+        metrics = {**metrics, **algo.evaluate(algo_cfg, task, state, sampler)}
+        metrics["time/eval_s"] = round(time.perf_counter() - t_eval, 4)
+    return state, {"iteration": int(state.iteration), "samples": int(state.samples),
+                   "env_steps": int(state.env_steps), "wall_s": None, "time/sample_s": round(t_sample, 4), **metrics}
+
+
+def _save(ckpt: Path, state, wall: float, task, metrics_path: Path, columns: list[str], rows: list[dict]) -> None:
+    """The rows to metrics.csv, then the state to the checkpoint. A kill between them leaves a row
+    past the checkpoint, which the resumed run drops and recomputes identically; a failed
+    checkpoint write (e.g. a full disk) takes the last row back, so the run resumes."""
+    _write_metrics(metrics_path, columns, rows)
+    with _interrupts_deferred():  # the checkpoint and the count that reports it change together
+        try:
+            checkpoint.save(ckpt, state, {"iteration": int(state.iteration), "wall_s": wall, "task": task.id})
+        except rundir.RunDirError:
+            rows.pop()
+            with contextlib.suppress(rundir.RunDirError):
+                _write_metrics(metrics_path, columns, rows)
+            raise
+        _ACTIVE["saved"] = int(state.iteration)
 
 
 def available_memory() -> int | None:
@@ -522,7 +542,7 @@ def _read_config(path: Path, purpose: str) -> dict:
     if path.exists() and not path.is_file():
         raise rundir.RunDirError(f"cannot {purpose} {path.parent}: its {path.name} is not a regular file; {hint}")
     if not path.is_file():
-        raise rundir.RunDirError(f"cannot {purpose} {path.parent}: it has a checkpoint but no {path.name}; {hint}")
+        raise rundir.RunDirError(f"cannot {purpose} {path.parent}: it has a run's files but no {path.name}; {hint}")
     try:
         saved = json.loads(rundir.read_text(path, "the run's configuration"))
     except ValueError as e:
@@ -557,7 +577,8 @@ def _resumable_rows(out: Path, state, meta: dict) -> list[dict]:
     if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not math.isfinite(wall) or wall < 0:
         raise rundir.RunDirError(f"{npz} has no valid wall_s in its metadata (got {wall!r}); {hint}")
     if meta.get("iteration", done) != done:
-        raise rundir.RunDirError(f"{npz} holds iteration {done} but its metadata says {meta.get('iteration')!r}; {hint}")
+        raise rundir.RunDirError(f"{npz} holds iteration {done} but its metadata says "
+                                 f"{meta.get('iteration')!r}; {hint}")
     path = out / "metrics.csv"
     if not path.is_file():
         if done == 0:
@@ -711,35 +732,70 @@ def _splits(algo: algos.Algorithm, task, which: str) -> tuple[str, ...]:
     return splits
 
 
-def evaluate(cfg: EvalConfig) -> dict:
+EVAL_CHUNK = 100  # episodes per condition sampled at once by `eval` (its memory stays that of 100)
+
+
+def check_policy_finite(policy, where: Path) -> None:
+    """Raises RunDirError naming the first array of a saved policy that holds NaN or inf.
+
+    A run never saves such a policy (a numerical failure keeps the last good one), so it means
+    a damaged or hand-made checkpoint. Policies without `parameters()` (a user's own) pass."""
+    for name, a in (policy.parameters() if hasattr(policy, "parameters") else {}).items():
+        a = np.asarray(a)
+        if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+            raise rundir.RunDirError(f"{where}: the saved policy ({getattr(policy, 'kind', 'a user policy')}) has "
+                                     f"{int(np.sum(~np.isfinite(a)))} NaN or inf value(s) of {a.size} in {name}; a "
+                                     f"run never saves one, so the checkpoint is damaged")
+
+
+def evaluate(cfg: EvalConfig, console: Console | None = None) -> dict:
     """Rolls a run's saved policy out and measures it per condition.
 
     Returns {"run", "task", "algo", "iteration", "policy" ("network" or "controllers"),
     "noise", "episodes", "conditions": [{"split", "index", "name", "metric", extras...}],
     "<split>_metric": mean over the split's conditions}. The network's mean action on the
-    training conditions reproduces the run's last policy/train{m} metrics.
+    training conditions reproduces the run's last policy/train{m} metrics. Episodes are
+    sampled EVAL_CHUNK at a time (the c-th chunk's noise from fold_in(key, c)), with a
+    progress bar on `console` (stderr by default) when there is more than one chunk.
+    Raises RunDirError for a saved policy holding NaN or inf.
     """
     train_cfg, task, algo, state, meta = _load_run(Path(cfg.run), cfg.task, "evaluate")
     splits = _splits(algo, task, cfg.conditions)
     policy = algo.eval_policy(train_cfg.algo_config, state, task, noise=cfg.noise)
+    check_policy_finite(policy, Path(cfg.run) / "checkpoint.npz")
     sampler = make_sampler(train_cfg.sampler)
     key = _key(cfg.seed)
     out = {"run": str(cfg.run), "task": task.id, "algo": algo.name, "iteration": int(meta.get("iteration", -1)),
            "policy": getattr(policy, "kind", type(policy).__name__), "noise": cfg.noise,
            "episodes": cfg.episodes, "metric_name": task.metric_name, "conditions": []}
-    for split in splits:
-        conds = task.conditions(split)
-        noise = None if cfg.noise else np.zeros((len(conds), cfg.episodes, task.T, task.dU))
-        traj = sampler.sample(task, policy, conds, cfg.episodes, key, noise=noise)
-        values = []
-        for m, c in enumerate(conds):
-            row = {"split": split, "index": m, "name": c.name,
-                   "metric": nanmean(episode_metric(task, traj, m, c))}
-            row.update({k: float(np.mean(v)) for k, v in task.metric_extras(traj.X[m], traj.U[m], c).items()})
-            row["diverged"] = int(np.sum(traj.diverged[m]))
-            out["conditions"].append(row)
-            values.append(row["metric"])
-        out[f"{split}_metric"] = nanmean(values)
+    chunks = [min(EVAL_CHUNK, cfg.episodes - i) for i in range(0, cfg.episodes, EVAL_CHUNK)]
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        console=console or Console(stderr=True), transient=True, disable=len(chunks) == 1)
+    with progress:
+        for split in splits:
+            conds = task.conditions(split)
+            bar = progress.add_task(f"{split} conditions: episodes", total=cfg.episodes)
+            metrics = [[] for _ in conds]  # per condition: each chunk's episode metrics
+            extras = [{} for _ in conds]  # per condition: extra -> sum over chunks of (mean x episodes)
+            diverged = np.zeros(len(conds), dtype=int)
+            for c, n in enumerate(chunks):
+                noise = None if cfg.noise else np.zeros((len(conds), n, task.T, task.dU))
+                traj = sampler.sample(task, policy, conds, n, key if c == 0 else jax.random.fold_in(key, c),
+                                      noise=noise)
+                for m, cond in enumerate(conds):
+                    metrics[m].append(np.asarray(episode_metric(task, traj, m, cond), dtype=float))
+                    for k, v in task.metric_extras(traj.X[m], traj.U[m], cond).items():
+                        extras[m][k] = extras[m].get(k, 0.0) + float(np.mean(v)) * n
+                    diverged[m] += int(np.sum(traj.diverged[m]))
+                progress.update(bar, advance=n)
+            values = []
+            for m, cond in enumerate(conds):
+                row = {"split": split, "index": m, "name": cond.name, "metric": nanmean(np.concatenate(metrics[m]))}
+                row.update({k: v / cfg.episodes for k, v in extras[m].items()})
+                row["diverged"] = int(diverged[m])
+                out["conditions"].append(row)
+                values.append(row["metric"])
+            out[f"{split}_metric"] = nanmean(values)
     return out
 
 
@@ -789,6 +845,8 @@ def render(cfg: RenderConfig, console: Console | None = None) -> Path:
     algo_cfg = train_cfg.algo_config
     conds = task.conditions(_splits(algo, task, cfg.conditions)[0])
     shown = algo.eval_policy(algo_cfg, state, task, noise=cfg.noise)
+    if cfg.run is not None:
+        check_policy_finite(shown, Path(cfg.run) / "checkpoint.npz")
     noise = None if cfg.noise else np.zeros((len(conds), 1, task.T, task.dU))  # mean actions, as `eval`
     traj = make_sampler(train_cfg.sampler).sample(task, shown, conds, 1, _key(cfg.seed), record=True, noise=noise)
     conds = conds[:cfg.max_conditions] if cfg.max_conditions else conds  # every condition sampled, these shown
