@@ -56,6 +56,8 @@ def _toml(tmp_path, text: str):
     ({"variants": [{"label": "a", "algo": "lqr", "colour": "red"}]}, r"variants\[0\]: unknown key 'colour'; allowed: "),
     ({"variants": [{"label": "a", "algo": "lqr", "paper": {"peg2d": 80}}]}, "paper.peg2d is not one of the SPEC's tasks"),
     ({"variants": [{"label": "a", "algo": "lqr", "paper": {"reacher2d": float("inf")}}]}, "paper must be a table"),
+    ({"variants": [{"label": "a", "algo": "lqr", "tasks": [["reacher2d"]]}]}, r"tasks must list some of the SPEC's"),
+    ({"variants": [{"label": "a", "algo": "lqr", "tasks": [{}]}]}, r"tasks must list some of the SPEC's tasks"),
 ])
 def test_a_bad_spec_is_refused_in_one_line_before_any_job(change, message):
     with pytest.raises(InputError, match=message) as e:
@@ -187,12 +189,17 @@ settings = { samples = 5 }
 def test_a_budget_beyond_the_iterations_allowed_fails_the_job_naming_the_budget(tmp_path, monkeypatch):
     """A typing-error budget is named as the budget (not as an iteration count the user never
     gave), before any training, and the sweep's record has the message without a class name."""
+    import json
+
+    from policysearch.run import preflight, resolved_config
+
     out = tmp_path / "run"
     out.mkdir()
     (out / "metrics.csv").write_text("iteration,samples\n1,20\n2,40\n")
     calls = []
     monkeypatch.setattr("policysearch.run.train", lambda *a, **k: calls.append(a))
     config = TrainConfig(task="reacher2d", iterations=2, out=out)
+    (out / "config.json").write_text(json.dumps(resolved_config(config, preflight(config, memory=False)[1])))
     with pytest.raises(bench.SpecError, match=r"a budget of 1,000,000,000,000 samples needs about 50,000,000,000 "
                                               r"iterations at 20 samples per iteration; at most 10,000,000"):
         bench.grow(config, 10**12)
@@ -315,3 +322,41 @@ def test_the_shipped_paper_specs_are_valid(name):
     algos_used = {v.algo for v in spec.variants}
     assert algos_used >= ({"lqr", "reps", "reps-pseudo", "cem", "rwr", "pilco", "ilqg"} if name.endswith("1")
                           else {"mdgps", "gps", "cem-net", "rwr-net"})
+
+
+def test_samples_to_the_threshold_count_a_seed_that_never_reached_it_as_beyond_the_others(tmp_path):
+    nan = float("nan")
+    assert bench.median_hit([20.0, 30.0, nan]) == 30.0  # 2 of 3 reached: the median is theirs and the miss
+    assert bench.median_hit([20.0, nan, nan]) == float("inf") and bench.median_hit([]) == float("inf")
+    assert bench.median_hit([20.0, 40.0, 30.0]) == 30.0
+    spec = bench.parse_spec({**SPEC, "seeds": [0, 1, 2], "variants": SPEC["variants"][:1]})
+    rows = {0: [("10", "0.95"), ("20", "0.5")], 1: [("10", "0.8")], 2: [("10", "0.99"), ("20", "0.97")]}
+    results = [{"key": ("reacher2d", "gmm", seed), "status": "done", "error": "", "kept": False,
+                "rows": [{"samples": x, "metric": m} for x, m in r]} for seed, r in rows.items()]
+    page = "\n".join(bench.page(spec, results, tmp_path / "img", "img"))
+    assert "| 20 (2 of 3) |" in page, page
+
+
+def test_a_run_already_there_counts_only_with_the_jobs_settings_and_budget(tmp_path):
+    spec = bench.parse_spec(dict(SPEC, budget=20, variants=SPEC["variants"][:1]))
+    (job,) = bench.jobs(spec, tmp_path / "sweep")
+    first = bench.run_job(job)
+    assert first["status"] == "done" and [int(r["samples"]) for r in first["rows"]] == [10, 20]
+    smaller = dataclasses.replace(job, budget=10)  # a finished run of a larger budget: its first rows
+    assert [int(r["samples"]) for r in bench.run_job(smaller)["rows"]] == [10]
+    other = dataclasses.replace(job, config=dataclasses.replace(
+        job.config, algo_config=dataclasses.replace(job.config.algo_config, kl_step=0.5)))
+    result = bench.run_job(other)  # the SPEC's settings changed, the directory is the same: not read as done
+    assert result["status"] == "failed" and "different configuration (lqr.kl_step: 1.0 -> 0.5" in result["error"]
+    (job.out / "metrics.csv").write_text("iteration,env_steps\n1,500\n2,1000\n")  # no samples column
+    result = bench.run_job(job)
+    assert result["status"] == "failed" and "has rows without a value of samples" in result["error"]
+
+
+def test_a_planner_without_iterations_fails_its_job_saying_so(tmp_path):
+    spec = bench.parse_spec({**SPEC, "tasks": ["pointmass"], "thresholds": {},
+                             "variants": [{"label": "ilqg", "algo": "ilqg"}]})
+    (job,) = bench.jobs(spec, tmp_path / "sweep")
+    result = bench.run_job(job)
+    assert result["status"] == "failed" and "drew no samples in its iteration 1" in result["error"], result["error"]
+    assert "give its variant `iterations`" in result["error"]

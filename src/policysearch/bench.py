@@ -32,7 +32,10 @@ Everything in a SPEC is checked before any job starts: an unknown key, task, alg
 setting, or a value out of range, is one line (`InputError`). Every job runs into its own
 run directory (`OUT/NAME/TASK/LABEL/sSEED`), so a sweep killed and started again with the
 same command redoes only what is unfinished: a finished run is read, an unfinished one
-resumes from its checkpoint. A job that fails is recorded with its error (in the sweep's
+resumes from its checkpoint. A run already there stands for its job only with the job's
+settings (a variant whose settings changed fails its jobs, naming the difference, as `train`
+refuses to resume another run), and a run grown past the job's budget is read up to it. A
+planner's variant needs `iterations`: its runs draw no samples to count. A job that fails is recorded with its error (in the sweep's
 `sweep.log`) and the others go on.
 
 With `--keep DIR` each finished job's config.json and metrics.csv (kilobytes; not the
@@ -131,10 +134,20 @@ class Job:
 
     def finished(self, rows: list[dict]) -> bool:
         """Whether a run's metrics rows complete this job: its budget of x reached (a
-        planner: its iterations run)."""
+        planner: its iterations run). Rows without a value of x never do."""
         if not rows:
             return False
-        return len(rows) >= self.iterations if self.iterations is not None else float(rows[-1][self.x]) >= self.budget
+        if self.iterations is not None:
+            return len(rows) >= self.iterations
+        return rows[-1].get(self.x) not in (None, "") and float(rows[-1][self.x]) >= self.budget
+
+    def trim(self, rows: list[dict]) -> list[dict]:
+        """The rows of the job itself: a run grown further (an earlier, larger budget) is cut at
+        the first row that reaches the budget (a planner: after its iterations)."""
+        if self.iterations is not None:
+            return rows[:self.iterations]
+        end = next((i for i, r in enumerate(rows) if float(r[self.x]) >= self.budget), len(rows) - 1)
+        return rows[:end + 1]
 
 
 # ----------------------------------------------------------------------------- the SPEC
@@ -176,14 +189,43 @@ def _need(d: dict, key: str, kind, where: str):
 
 def parse_spec(data: dict, source: str = "SPEC") -> Spec:
     """A Spec from the SPEC's parsed TOML; every task, algorithm and setting checked."""
-    from policysearch import tasks
-
     unknown = set(data) - SPEC_KEYS
     if unknown:
         raise SpecError(f"{source}: unknown key {sorted(unknown)[0]!r}; allowed: {', '.join(sorted(SPEC_KEYS))}")
     name = _need(data, "name", str, source)
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
         raise SpecError(f"{source}: name={name!r} must be letters, digits, '.', '_' or '-' (it names a directory)")
+    task_ids = _parse_tasks(data, source)
+    seeds = _need(data, "seeds", list, source)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_SEED for s in seeds) \
+            or len(set(seeds)) != len(seeds):
+        raise SpecError(f"{source}: seeds must be a non-empty list of distinct integers in [0, 2**63 - 1], "
+                        f"got {seeds!r}")
+    budget = _need(data, "budget", int, source)
+    if budget < 1:
+        raise SpecError(f"{source}: budget must be >= 1, got {budget}")
+    x = data.get("x", "samples")
+    if x not in X_COLUMNS:
+        raise SpecError(f"{source}: x={x!r} is not valid; allowed: {', '.join(X_COLUMNS)}")
+    metric = data.get("metric", "metric")
+    if not isinstance(metric, str) or not metric:
+        raise SpecError(f"{source}: metric must be a metrics.csv column name, got {metric!r}")
+    options = _parse_task_options(data.get("task_options", {}), task_ids, source)
+    thresholds = _parse_thresholds(data.get("thresholds", {}), task_ids, source)
+    raw = _need(data, "variants", list, source)
+    if not raw:
+        raise SpecError(f"{source}: variants must list at least one [[variants]] table")
+    variants = [_parse_variant(v, f"{source}: variants[{i}]", task_ids, budget) for i, v in enumerate(raw)]
+    labels = [v.label for v in variants]
+    if len(set(labels)) != len(labels):
+        raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
+    return Spec(name, tuple(task_ids), tuple(seeds), budget, tuple(variants), x, metric, options, thresholds)
+
+
+def _parse_tasks(data: dict, source: str) -> list[str]:
+    """The SPEC's task ids: a non-empty list of known, distinct tasks (not two names of one task)."""
+    from policysearch import tasks
+
     task_ids = _need(data, "tasks", list, source)
     if not task_ids or not all(isinstance(t, str) for t in task_ids):
         raise SpecError(f"{source}: tasks must be a non-empty list of task ids")
@@ -199,21 +241,13 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
     if same:
         raise SpecError(f"{source}: tasks {' and '.join(map(repr, same))} are the same task "
                         f"({tasks.resolve(same[0])}); name each task once")
-    seeds = _need(data, "seeds", list, source)
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_SEED for s in seeds) \
-            or len(set(seeds)) != len(seeds):
-        raise SpecError(f"{source}: seeds must be a non-empty list of distinct integers in [0, 2**63 - 1], "
-                        f"got {seeds!r}")
-    budget = _need(data, "budget", int, source)
-    if budget < 1:
-        raise SpecError(f"{source}: budget must be >= 1, got {budget}")
-    x = data.get("x", "samples")
-    if x not in X_COLUMNS:
-        raise SpecError(f"{source}: x={x!r} is not valid; allowed: {', '.join(X_COLUMNS)}")
-    metric = data.get("metric", "metric")
-    if not isinstance(metric, str) or not metric:
-        raise SpecError(f"{source}: metric must be a metrics.csv column name, got {metric!r}")
-    options = data.get("task_options", {})
+    return task_ids
+
+
+def _parse_task_options(options, task_ids: list[str], source: str) -> dict[str, tuple[str, ...]]:
+    """task_options: per SPEC task a list of KEY=VALUE strings the task accepts."""
+    from policysearch import tasks
+
     if not isinstance(options, dict) or set(options) - set(task_ids):
         raise SpecError(f"{source}: task_options must be a table keyed by the SPEC's tasks")
     for t, v in options.items():
@@ -226,11 +260,15 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
             tasks.make(t, v)
         except InputError as e:
             raise SpecError(f"{source}: task_options.{t}: {e}") from None
+    return options
+
+
+def _parse_thresholds(raw, task_ids: list[str], source: str) -> dict[str, Threshold]:
+    """thresholds: per SPEC task { value = NUMBER, below = true|false }."""
+    if not isinstance(raw, dict):
+        raise SpecError(f"{source}: thresholds must be a table keyed by the SPEC's tasks, got {raw!r}")
     thresholds = {}
-    raw_thresholds = data.get("thresholds", {})
-    if not isinstance(raw_thresholds, dict):
-        raise SpecError(f"{source}: thresholds must be a table keyed by the SPEC's tasks, got {raw_thresholds!r}")
-    for t, th in raw_thresholds.items():
+    for t, th in raw.items():
         if t not in task_ids:
             raise SpecError(f"{source}: thresholds.{t} is not one of the SPEC's tasks ({', '.join(task_ids)})")
         if not isinstance(th, dict) or set(th) - {"value", "below"} or not _finite(th.get("value")) \
@@ -238,47 +276,44 @@ def parse_spec(data: dict, source: str = "SPEC") -> Spec:
             raise SpecError(f"{source}: thresholds.{t} must be {{ value = NUMBER, below = true|false }} with a finite "
                             f"NUMBER, got {th!r}")
         thresholds[t] = Threshold(float(th["value"]), th.get("below", True))
-    raw = _need(data, "variants", list, source)
-    if not raw:
-        raise SpecError(f"{source}: variants must list at least one [[variants]] table")
-    variants = []
-    for i, v in enumerate(raw):
-        where = f"{source}: variants[{i}]"
-        if not isinstance(v, dict):
-            raise SpecError(f"{where}: must be a [[variants]] table, got {v!r}")
-        if set(v) - VARIANT_KEYS:
-            raise SpecError(f"{where}: unknown key {sorted(set(v) - VARIANT_KEYS)[0]!r}; allowed: "
-                            f"{', '.join(sorted(VARIANT_KEYS))}")
-        label = _need(v, "label", str, where)
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", label):
-            raise SpecError(f"{where}: label={label!r} must be letters, digits, '.', '_', '+' or '-'")
-        try:
-            entry = algos.entry(_need(v, "algo", str, where))
-        except algos.UnknownAlgorithmError as e:
-            raise SpecError(f"{where}: {e}") from None
-        config = _settings(entry.config_cls, v.get("settings", {}), f"{where} ({label}).settings")
-        paper = v.get("paper", {})
-        if not isinstance(paper, dict) or not all(_finite(p) and p >= 0 for p in paper.values()):
-            raise SpecError(f"{where}: paper must be a table of task = samples (numbers >= 0), got {paper!r}")
-        if set(paper) - set(task_ids):
-            raise SpecError(f"{where}: paper.{sorted(set(paper) - set(task_ids))[0]} is not one of the SPEC's tasks "
-                            f"({', '.join(task_ids)})")
-        iterations = v.get("iterations")
-        if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool)
-                                       or not 1 <= iterations <= MAX_ITERATIONS):
-            raise SpecError(f"{where}: iterations must be an integer in [1, {MAX_ITERATIONS}], got {iterations!r}")
-        only = v.get("tasks")
-        if only is not None and (not isinstance(only, list) or not only or set(only) - set(task_ids)):
-            raise SpecError(f"{where}: tasks must list some of the SPEC's tasks ({', '.join(task_ids)}), got {only!r}")
-        own = v.get("budget")
-        if own is not None and (not isinstance(own, int) or isinstance(own, bool) or not 1 <= own <= budget):
-            raise SpecError(f"{where}: budget must be an integer in [1, {budget}] (the SPEC's budget), got {own!r}")
-        variants.append(Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}, iterations,
-                                None if only is None else tuple(only), own))
-    labels = [v.label for v in variants]
-    if len(set(labels)) != len(labels):
-        raise SpecError(f"{source}: variant labels must be distinct, got {labels}")
-    return Spec(name, tuple(task_ids), tuple(seeds), budget, tuple(variants), x, metric, options, thresholds)
+    return thresholds
+
+
+def _parse_variant(v, where: str, task_ids: list[str], budget: int) -> Variant:
+    """One [[variants]] table: its label, algorithm, settings (checked against the algorithm's
+    config), paper figures, and its own iterations, tasks or budget where given."""
+    if not isinstance(v, dict):
+        raise SpecError(f"{where}: must be a [[variants]] table, got {v!r}")
+    if set(v) - VARIANT_KEYS:
+        raise SpecError(f"{where}: unknown key {sorted(set(v) - VARIANT_KEYS)[0]!r}; allowed: "
+                        f"{', '.join(sorted(VARIANT_KEYS))}")
+    label = _need(v, "label", str, where)
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", label):
+        raise SpecError(f"{where}: label={label!r} must be letters, digits, '.', '_', '+' or '-'")
+    try:
+        entry = algos.entry(_need(v, "algo", str, where))
+    except algos.UnknownAlgorithmError as e:
+        raise SpecError(f"{where}: {e}") from None
+    config = _settings(entry.config_cls, v.get("settings", {}), f"{where} ({label}).settings")
+    paper = v.get("paper", {})
+    if not isinstance(paper, dict) or not all(_finite(p) and p >= 0 for p in paper.values()):
+        raise SpecError(f"{where}: paper must be a table of task = samples (numbers >= 0), got {paper!r}")
+    if set(paper) - set(task_ids):
+        raise SpecError(f"{where}: paper.{sorted(set(paper) - set(task_ids))[0]} is not one of the SPEC's tasks "
+                        f"({', '.join(task_ids)})")
+    iterations = v.get("iterations")
+    if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool)
+                                   or not 1 <= iterations <= MAX_ITERATIONS):
+        raise SpecError(f"{where}: iterations must be an integer in [1, {MAX_ITERATIONS}], got {iterations!r}")
+    only = v.get("tasks")
+    if only is not None and (not isinstance(only, list) or not only or not all(isinstance(t, str) for t in only)
+                             or set(only) - set(task_ids)):
+        raise SpecError(f"{where}: tasks must list some of the SPEC's tasks ({', '.join(task_ids)}), got {only!r}")
+    own = v.get("budget")
+    if own is not None and (not isinstance(own, int) or isinstance(own, bool) or not 1 <= own <= budget):
+        raise SpecError(f"{where}: budget must be an integer in [1, {budget}] (the SPEC's budget), got {own!r}")
+    return Variant(label, entry.name, config, {t: float(p) for t, p in paper.items()}, iterations,
+                   None if only is None else tuple(only), own)
 
 
 def _finite(value) -> bool:
@@ -304,7 +339,9 @@ def select(spec: Spec, tasks: tuple[str, ...] = (), variants: tuple[str, ...] = 
     """The SPEC cut to some of its tasks, variant labels and seeds (empty: all of them), in the
     SPEC's order. A name or seed the SPEC does not have is a SpecError naming the ones it has.
     Cutting by seed lets one sweep be shared by several processes or machines without
-    touching the SPEC (each job's directory is the same either way)."""
+    touching the SPEC (each job's directory is the same either way). Each process's page shows
+    its own cut: give each its own --write, and draw the whole sweep's page afterwards with the
+    command uncut (its finished jobs are read, not run again)."""
     for kind, names, have in (("task", tasks, spec.tasks), ("variant", variants, [v.label for v in spec.variants]),
                               ("seed", seeds, spec.seeds)):
         unknown = [str(n) for n in names if n not in have]
@@ -343,28 +380,51 @@ def jobs(spec: Spec, root: Path, keep: Path | None = None) -> list[Job]:
 # ----------------------------------------------------------------------------- running jobs
 
 
+def _rows(metrics: Path, x: str) -> list[dict]:
+    """A run's metrics rows; RunDirError when a row has no value of x (a damaged or foreign file)."""
+    from policysearch.rundir import RunDirError
+    from policysearch.run import read_metrics
+
+    rows = read_metrics(metrics)
+    if any(r.get(x) in (None, "") for r in rows):
+        raise RunDirError(f"{metrics} has rows without a value of {x}; the run directory is damaged (start it over "
+                          f"with a new --out, or delete it)")
+    return rows
+
+
 def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | None = None) -> list[dict]:
     """The run of `config` (its `out`) grown to at least `budget` of column x; returns its
     metrics rows. Iterations are added (the run resumes) by the latest iteration's share of x
     (one iteration first, to measure it), at most `chunk` at a time when given (an iteration's
     share may grow, as episodes lengthen). A run that already has the budget is read, not
-    trained. Raises RuntimeError when a call adds no iteration."""
+    trained; a run already there must have config's settings (`run.check_same_run`).
+
+    Raises:
+      RuntimeError: a call added no iteration.
+      SpecError: the budget needs more than MAX_ITERATIONS, or an iteration drew no x (a planner).
+      ConfigMismatchError, RunDirError: the run already there is another run, or is damaged.
+    """
     from rich.console import Console
 
-    from policysearch.run import read_metrics, train
+    from policysearch.run import check_same_run, train
 
     metrics = Path(config.out) / "metrics.csv"
-    rows = read_metrics(metrics) if metrics.exists() else []
+    rows = _rows(metrics, x) if metrics.exists() else []
+    if rows:  # a run already there is this job's only with the job's settings, finished or not
+        check_same_run(config)
     while not rows or float(rows[-1][x]) < budget:
         done = float(rows[-1][x]) if rows else 0.0
         per = float(rows[-1][x]) - float(rows[-2][x]) if len(rows) > 1 else done
-        more = 1 if per <= 0 else max(1, math.ceil((budget - done) / per))
+        if rows and per <= 0:
+            raise SpecError(f"the run in {config.out} drew no {x} in its iteration {len(rows)} ({config.algo} may be a "
+                            f"planner): give its variant `iterations` in the SPEC instead of a budget")
+        more = max(1, math.ceil((budget - done) / per)) if rows else 1
         if len(rows) + more > MAX_ITERATIONS:
             raise SpecError(f"a budget of {budget:,.0f} {x} needs about {len(rows) + more:,} iterations at "
                             f"{per:,g} {x} per iteration; at most {MAX_ITERATIONS:,} are allowed: lower the budget")
         more = more if chunk is None else min(chunk, more)
         train(dataclasses.replace(config, iterations=len(rows) + more), console=Console(file=io.StringIO()))
-        new = read_metrics(metrics)
+        new = _rows(metrics, x)
         if len(new) <= len(rows):  # nothing was added: the run cannot grow
             raise RuntimeError(f"the run in {config.out} did not grow past iteration {len(rows)}")
         rows = new
@@ -384,7 +444,7 @@ def run_job(job: Job) -> dict:
 
     import policysearch
     from policysearch import archive
-    from policysearch.run import read_metrics, train
+    from policysearch.run import check_same_run, read_metrics, train
 
     policysearch.enable_compilation_cache()
     t0 = time.perf_counter()
@@ -392,10 +452,12 @@ def run_job(job: Job) -> dict:
     try:
         rows = None if job.kept is None else archive.kept_rows(job.config, job.kept, job.finished)
         if rows is not None:
-            return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0,
-                    "kept": True}
+            return {"key": job.key, "status": "done", "rows": job.trim(rows), "error": "",
+                    "seconds": time.perf_counter() - t0, "kept": True}
         if job.iterations is not None:  # a planner: its iterations, not a budget of samples
             rows = read_metrics(metrics) if metrics.exists() else []
+            if rows:
+                check_same_run(job.config)
             if len(rows) < job.iterations:
                 train(dataclasses.replace(job.config, iterations=job.iterations), console=Console(file=io.StringIO()))
                 rows = read_metrics(metrics)
@@ -403,8 +465,8 @@ def run_job(job: Job) -> dict:
             rows = grow(job.config, job.budget, job.x)
         if job.kept is not None:
             archive.keep(job.out, job.kept)
-        return {"key": job.key, "status": "done", "rows": rows, "error": "", "seconds": time.perf_counter() - t0,
-                "kept": False}
+        return {"key": job.key, "status": "done", "rows": job.trim(rows), "error": "",
+                "seconds": time.perf_counter() - t0, "kept": False}
     except Exception as e:  # noqa: BLE001 (a failed job is recorded; the sweep goes on)
         # the project's own errors say what was wrong in their message; anything else is a bug: its type too
         last = str(e) if isinstance(e, PolicySearchError) else traceback.format_exception_only(type(e), e)[-1].strip()
@@ -428,6 +490,7 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
     Raises:
       SpecError: naming the SPEC, the task, the variant and what `train` would have said.
     """
+    from policysearch import archive
     from policysearch.run import metrics_columns, preflight
 
     seen, columns = set(), set()
@@ -438,7 +501,8 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
         seen.add(key)
         try:
             started = (job.out / "checkpoint.npz").is_file() or (job.kept is not None
-                                                                 and (job.kept / "metrics.csv").is_file())
+                                                                 and archive.kept_rows(job.config, job.kept,
+                                                                                       job.finished) is not None)
             algo, task = preflight(job.config, memory=memory and not started)
         except InputError as e:
             raise SpecError(f"{source}: task {job.task}, variant {job.label}: {e}") from None
@@ -534,6 +598,16 @@ def to_threshold(rows: list[dict], x: str, metric: str, th: Threshold) -> float:
     return float("nan")
 
 
+def median_hit(hits: list[float]) -> float:
+    """The median over seeds of each one's x to the threshold (`to_threshold`; nan: never
+    reached), a seed that never reached it counting as beyond every one that did; inf when
+    most seeds never reached it (or there are none)."""
+    reached = [h for h in hits if np.isfinite(h)]
+    if len(reached) * 2 <= len(hits) or not hits:
+        return float("inf")
+    return float(np.median([h if np.isfinite(h) else np.inf for h in hits]))
+
+
 def _fmt(v: float) -> str:
     return "-" if not np.isfinite(v) else f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3g}"
 
@@ -549,6 +623,22 @@ def _metric_label(task: str, spec: Spec) -> str:
     except Exception:  # noqa: BLE001 (a label is not worth failing a page for)
         return spec.metric
     return name if spec.metric == "metric" else f"{name}, network ({spec.metric.split('_')[0].split('/')[1]})"
+
+
+PLANNER_STYLES = ("--", "-.", ":")
+"""The line styles of a figure's planners (horizontal lines at their final metric), in turn."""
+
+
+def _variant_color(index: int, count: int):
+    """The colour of the index-th of a SPEC's count variants: matplotlib's tab10 up to 10
+    variants, tab20 up to 20, then evenly spaced hues."""
+    from matplotlib import colormaps
+
+    if count <= 10:
+        return colormaps["tab10"](index)
+    if count <= 20:
+        return colormaps["tab20"](index)
+    return colormaps["hsv"](index / count)
 
 
 def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[str]:
@@ -576,24 +666,28 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
         if th:
             head += [f"{spec.x} to {'<=' if th.below else '>='} {th.value:g}, median (reached)", "paper"]
         table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for v in spec.variants:
+        planners = 0
+        for index, v in enumerate(spec.variants):
             if v.tasks is not None and task not in v.tasks:
                 continue
+            color = _variant_color(index, len(spec.variants))  # a variant's colour is the same on every task
             res = [by_key.get((task, v.label, s)) for s in spec.seeds]
             done = [r for r in res if r and r["status"] == "done"]
             curves = [curve(r["rows"], spec.x, spec.metric) for r in done]
             curves = [c for c in curves if c[0].size]
             finals = [c[1][-1] for c in curves]
             if curves and v.iterations is not None:  # a planner: its final metric across the figure
-                ax.axhline(float(np.median(finals)), color="black", linewidth=1.5, label=f"{v.label} (planner)")
+                ax.axhline(float(np.median(finals)), color=color, linewidth=1.5, label=f"{v.label} (planner)",
+                           linestyle=PLANNER_STYLES[planners % len(PLANNER_STYLES)])
+                planners += 1
             elif curves:
                 grid = np.unique(np.concatenate([c[0] for c in curves]))
                 ys = np.stack([on_grid(*c, grid) for c in curves])
                 with warnings.catch_warnings():  # a grid point no seed has reached yet: nan
                     warnings.simplefilter("ignore", RuntimeWarning)
                     med, lo, hi = (np.nanpercentile(ys, q, axis=0) for q in (50, 25, 75))
-                (line,) = ax.plot(grid, med, label=v.label)
-                ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+                ax.plot(grid, med, label=v.label, color=color)
+                ax.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
             q = np.nanpercentile(finals, [50, 25, 75]) if finals else [np.nan] * 3
             row = [v.label, f"{len(done)} of {len(spec.seeds)}", f"{_fmt(q[0])} ({_fmt(q[1])} to {_fmt(q[2])})"]
             if th and v.iterations is not None:
@@ -602,9 +696,9 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
                         f"({len(reached)} of {len(finals)})", _fmt(v.paper.get(task, float("nan")))]
             elif th:
                 hits = [to_threshold(r["rows"], spec.x, spec.metric, th) for r in done]
-                reached = [h for h in hits if np.isfinite(h)]
-                row += [f"{_fmt(float(np.median(hits))) if len(reached) * 2 > len(hits) else 'not reached'} "
-                        f"({len(reached)} of {len(hits)})", _fmt(v.paper.get(task, float("nan")))]
+                hit, reached = median_hit(hits), sum(np.isfinite(h) for h in hits)
+                row += [f"{_fmt(hit) if np.isfinite(hit) else 'not reached'} ({reached} of {len(hits)})",
+                        _fmt(v.paper.get(task, float("nan")))]
             table.append("| " + " | ".join(row) + " |")
         if th:
             ax.axhline(th.value, color="grey", linestyle=":", linewidth=1)
@@ -612,10 +706,10 @@ def page(spec: Spec, results: list[dict], img_dir: Path, img_link: str) -> list[
         ax.set_ylabel(textwrap.fill(_metric_label(task, spec), 40))  # a long task metric name on two lines
         ax.set_title(task)
         if ax.get_legend_handles_labels()[0]:  # none when every job of the task failed
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)  # beside the curves
         fig.tight_layout()
         name = f"{spec.name}-{_slug(task)}.png"
-        fig.savefig(img_dir / name, dpi=110)
+        fig.savefig(img_dir / name, dpi=110, bbox_inches="tight")
         plt.close(fig)
         lines += [f"## {task}", "", f"![{task}]({img_link}/{name})", ""] + table + [""]
     failed = [r for r in results if r["status"] == "failed"]
@@ -647,8 +741,8 @@ def sweep(cfg, console=None) -> list[dict]:
     spec = select(load_spec(cfg.spec), tuple(cfg.tasks), tuple(cfg.variants), tuple(cfg.seeds))
     job_list = jobs(spec, cfg.out, cfg.keep)
     if not job_list:
-        raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(cfg.variants)} on the tasks "
-                        f"{' '.join(spec.tasks)}")
+        raise SpecError(f"the SPEC {spec.name} runs none of the variants {' '.join(v.label for v in spec.variants)} "
+                        f"on the tasks {' '.join(spec.tasks)}")
     root = Path(cfg.out) / spec.name
     out = Path(cfg.write) if cfg.write else root / "results.md"
     if out.is_dir():

@@ -45,8 +45,6 @@ arrays in `Trajectories`.
 
 from __future__ import annotations
 
-import functools
-
 import logging
 import operator
 from concurrent.futures import ThreadPoolExecutor
@@ -182,6 +180,10 @@ class LinearGaussianPolicy:
         self.k = np.asarray(ctrl.k)
         self.L = np.asarray(ctrl.chol_S)
 
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The arrays that define the controllers, by name (`eval` checks them for NaN)."""
+        return {"K": self.K, "k": self.k, "chol_S": self.L}
+
     @classmethod
     def shared(cls, ctrl: LinearGaussian, M: int) -> LinearGaussianPolicy:
         """One controller (K [T, dU, dX] ...) acting on each of M conditions (e.g. a
@@ -248,57 +250,11 @@ class LockstepSampler:
 
     def sample(self, task, policy, conditions, n, key, record=False, *, start=None, start_t=0, horizon=None,
                noise=None, budget=None) -> Trajectories:
-        _check_counts(task, conditions, n, start_t)
-        if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, np.integer))
-                                   or budget < 1):
-            raise ValueError(f"budget must be a positive number of steps or None, got {budget!r}")
-        M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
-        if hasattr(policy, "check"):
-            policy.check(M, T, dX, dU)
-        spec = RECORD_SPEC
-        if not 0 <= start_t < T:
-            raise ValueError(f"start_t must be in [0, {T}) for {task.id}, got {start_t}")
-        H = T - start_t if horizon is None else int(horizon)
-        if not 1 <= H <= T - start_t:
-            raise ValueError(f"horizon must be in [1, {T - start_t}] from start_t={start_t} (T={T}), got {horizon}")
-        if noise is None:
-            if key is None:
-                raise ValueError("sample needs a key or the action noise")
-            noise = unit_noise(key, (M, n, H, dU))
-        else:
-            noise = np.asarray(noise, np.float64)
-            if noise.shape != (M, n, H, dU):
-                raise ValueError(f"noise must have shape {(M, n, H, dU)} (M, n, horizon, dU), got {noise.shape}")
+        H, noise = _check_sample(task, policy, conditions, n, key, start_t, horizon, noise, budget)
+        M, dX, dU = len(conditions), task.dX, task.dU
         gym = isinstance(task, GymTask)
-
-        if gym:
-            envs = self._gym_envs(task, M * n)
-            models = [envs[0].model] * M
-            jobs = [(e.model, e.data) for e in envs]
-            kernel, fs = task.kernel, int(envs[0].frame_skip)
-        else:
-            models = [task.model(c) for c in conditions]
-            datas = [self._data(m, i, n) for i, m in enumerate(models)]
-            jobs = [(models[i], datas[i][j]) for i in range(M) for j in range(n)]
-        if start is not None:
-            start = np.asarray(start, np.float64)
-            sizes = {mujoco.mj_stateSize(m, spec) for m in models}
-            if len(sizes) != 1 or start.shape != (M, n, *sizes):
-                raise ValueError(f"start must have shape {(M, n, *sizes)} (M, n, nstate of RECORD_SPEC), "
-                                 f"got {start.shape}")
-
-        obs = np.empty((M, n, dX))  # Gymnasium tasks: the latest observation of each rollout
-        for idx, (model, d) in enumerate(jobs):
-            i, j = divmod(idx, n)
-            if gym:
-                obs[i, j] = task.reset_env(envs[idx], conditions[i])
-                if start is not None:
-                    obs[i, j] = task.restore(envs[idx], start[i, j])
-            else:
-                task.reset(model, d, conditions[i])  # also clears MuJoCo's warning counters
-                if start is not None:
-                    mujoco.mj_setState(model, d, start[i, j], spec)
-                    mujoco.mj_forward(model, d)
+        batch = self._batch(task, conditions, n)
+        obs = self._start(task, conditions, n, batch, start)  # Gymnasium tasks: each rollout's latest observation
 
         X = np.zeros((M, n, H, dX))
         U = np.zeros((M, n, H, dU))
@@ -308,43 +264,16 @@ class LockstepSampler:
         ended = np.zeros((M, n), bool)  # terminated by the last step: its observation is still recorded
         valid = np.zeros((M, n, H), bool)
         rewards = np.zeros((M, n, H)) if gym else None
-        physics = None
-        if record:
-            physics = np.zeros((M, n, H, mujoco.mj_stateSize(models[0], spec)))
-
-        def read_physics(k):
-            for idx, (model, d) in enumerate(jobs):
-                mujoco.mj_getState(model, d, physics[idx // n, idx % n, k], spec)
-        # each rollout's counters of the warnings that mark a divergence (live views of MjData.warning)
-        warnings = [[d.warning[int(w)] for w in UNSTABLE_WARNINGS] for _, d in jobs]
-        every_warning = [w for row in warnings for w in row]
-        seen = 0  # their sum when last looked at (0: a counter left from before is looked at once)
+        physics = np.zeros((M, n, H, mujoco.mj_stateSize(batch.models[0], RECORD_SPEC))) if record else None
+        warnings = _Warnings(batch.jobs)
 
         def read_state() -> np.ndarray:
             if gym:
                 return obs
             x = np.empty((M, n, dX))
             for i, c in enumerate(conditions):
-                x[i] = task.state(Physics.of(datas[i]), c)
+                x[i] = task.state(Physics.of(batch.datas[i]), c)
             return x
-
-        pushed = [getattr(c, "push", None) is not None for c in conditions]
-
-        def step(job_u, t):
-            (idx, (model, d)), u, live = job_u
-            if live:
-                if pushed[idx // n]:
-                    task.apply_push(model, d, conditions[idx // n], t)
-                d.ctrl[:] = u
-                mujoco.mj_step(model, d, nstep=task.frame_skip)
-                mujoco.mj_forward(model, d)  # sensors and sites at the new state
-
-        def gym_step(env_u):
-            env, u, live = env_u
-            if live:
-                o, r, terminated, _, _ = env.step(u)
-                return o, r, terminated
-            return None
 
         x = read_state()
         taken = 0  # steps taken by all rollouts together (for the budget)
@@ -360,7 +289,8 @@ class LockstepSampler:
             valid[:, :, k] = alive
             taken += int(alive.sum())
             if record:
-                read_physics(k)
+                for idx, (model, d) in enumerate(batch.jobs):
+                    mujoco.mj_getState(model, d, physics[idx // n, idx % n, k], RECORD_SPEC)
             if not alive.any():  # every rollout has stopped: hold the states, no more policy calls
                 X[:, :, k + 1:] = X[:, :, k:k + 1]
                 if record:
@@ -378,31 +308,14 @@ class LockstepSampler:
             if k == H - 1 and not gym:
                 break  # the project's tasks: the last action is for the cost, not applied
             live = alive.reshape(-1).copy()
-            if gym and kernel is not None:
-                run = np.flatnonzero(live)
-                ds, u_run = [jobs[i][1] for i in run], U[:, :, k].reshape(M * n, dU)[run]
-                before = kernel.before(ds)
-                self._advance(models[0], ds, u_run, fs)
-                obs_run, r_run, done_run = kernel.after(ds, before, u_run)
-                obs.reshape(M * n, dX)[run] = obs_run
-                rewards.reshape(M * n, H)[run, k] = r_run
-                done.reshape(-1)[run] = done_run
-            elif gym:
-                results = self._map(gym_step, zip(envs, U[:, :, k].reshape(M * n, dU), live))
-                for idx, res in enumerate(results):
-                    if res is not None:
-                        i, j = divmod(idx, n)
-                        obs[i, j], rewards[i, j, k], done[i, j] = res
+            if gym:
+                self._gym_step(task, batch, U[:, :, k].reshape(M * n, dU), live,
+                               obs.reshape(M * n, dX), rewards.reshape(M * n, H)[:, k], done.reshape(-1))
             else:
-                work = zip(enumerate(jobs), U[:, :, k].reshape(M * n, dU), live)
-                self._map(functools.partial(step, t=start_t + k), work)
-            total = sum(map(_NUMBER, every_warning))  # counters only grow: a change means a new warning
-            if total != seen:
-                seen = total
-                for idx in np.flatnonzero(live):
-                    if any(w.number for w in warnings[idx]):
-                        alive.flat[idx] = False
-                        diverged.flat[idx] = True
+                self._task_step(task, conditions, n, batch, U[:, :, k].reshape(M * n, dU), live, start_t + k)
+            for idx in warnings.unstable(live):
+                alive.flat[idx] = False
+                diverged.flat[idx] = True
             if gym:
                 ended = alive & done
                 alive &= ~done
@@ -410,6 +323,132 @@ class LockstepSampler:
                 x = read_state()
         done &= ~diverged  # an instability that also trips the task's termination is a divergence
         return Trajectories(X, U, diverged, physics, rewards, done, valid, obs.copy() if gym else None)
+
+    def _batch(self, task, conditions, n: int) -> _Batch:
+        """The simulation objects of n rollouts per condition."""
+        M = len(conditions)
+        if isinstance(task, GymTask):
+            envs = self._gym_envs(task, M * n)
+            return _Batch([envs[0].model] * M, [(e.model, e.data) for e in envs], envs, None, None)
+        models = [task.model(c) for c in conditions]
+        datas = [self._data(m, i, n) for i, m in enumerate(models)]
+        return _Batch(models, [(models[i], datas[i][j]) for i in range(M) for j in range(n)], None, datas,
+                      [getattr(c, "push", None) is not None for c in conditions])
+
+    @staticmethod
+    def _start(task, conditions, n: int, batch: _Batch, start) -> np.ndarray:
+        """Resets every rollout to its condition, then to its row of `start` [M, n, nstate] where
+        given; returns the observations [M, n, dX] (Gymnasium tasks; otherwise not filled in)."""
+        M = len(conditions)
+        if start is not None:
+            start = np.asarray(start, np.float64)
+            sizes = {mujoco.mj_stateSize(m, RECORD_SPEC) for m in batch.models}
+            if len(sizes) != 1 or start.shape != (M, n, *sizes):
+                raise ValueError(f"start must have shape {(M, n, *sizes)} (M, n, nstate of RECORD_SPEC), "
+                                 f"got {start.shape}")
+        obs = np.empty((M, n, task.dX))
+        for idx, (model, d) in enumerate(batch.jobs):
+            i, j = divmod(idx, n)
+            if batch.envs is not None:
+                obs[i, j] = task.reset_env(batch.envs[idx], conditions[i])
+                if start is not None:
+                    obs[i, j] = task.restore(batch.envs[idx], start[i, j])
+            else:
+                task.reset(model, d, conditions[i])  # also clears MuJoCo's warning counters
+                if start is not None:
+                    mujoco.mj_setState(model, d, start[i, j], RECORD_SPEC)
+                    mujoco.mj_forward(model, d)
+        return obs
+
+    def _task_step(self, task: Task, conditions, n: int, batch: _Batch, u: np.ndarray, live: np.ndarray,
+                   t: int) -> None:
+        """One control step at time t of the project's task: each live rollout (live [M*n]) gets
+        its row of u [M*n, dU], its condition's push where it has one, and frame_skip MuJoCo steps."""
+        def step(work):
+            idx, (model, d), a, running = work
+            if running:
+                if batch.pushed[idx // n]:
+                    task.apply_push(model, d, conditions[idx // n], t)
+                d.ctrl[:] = a
+                mujoco.mj_step(model, d, nstep=task.frame_skip)
+                mujoco.mj_forward(model, d)  # sensors and sites at the new state
+        self._map(step, zip(range(len(live)), batch.jobs, u, live))
+
+    def _gym_step(self, task: GymTask, batch: _Batch, u: np.ndarray, live: np.ndarray, obs: np.ndarray,
+                  rewards: np.ndarray, done: np.ndarray) -> None:
+        """One Gymnasium step of each live rollout (live [M*n]) with its row of u [M*n, dU]; writes
+        the new observations obs [M*n, dX], rewards [M*n] and terminations done [M*n] in place."""
+        kernel = task.kernel
+        if kernel is not None:  # the batched step: one call for the running rollouts
+            run = np.flatnonzero(live)
+            ds, u_run = [batch.jobs[i][1] for i in run], u[run]
+            before = kernel.before(ds)
+            self._advance(batch.models[0], ds, u_run, int(batch.envs[0].frame_skip))
+            obs[run], rewards[run], done[run] = kernel.after(ds, before, u_run)
+            return
+
+        def step(work):
+            env, a, running = work
+            if running:
+                o, r, terminated, _, _ = env.step(a)
+                return o, r, terminated
+            return None
+        for idx, res in enumerate(self._map(step, zip(batch.envs, u, live))):
+            if res is not None:
+                obs[idx], rewards[idx], done[idx] = res
+
+
+class _Batch(NamedTuple):
+    """The simulation objects of a sample's M*n rollouts, in row order: rollout idx is
+    condition idx // n's (idx % n)-th."""
+
+    models: list  # [M] each condition's MjModel
+    jobs: list  # [M*n] (MjModel, MjData) of each rollout
+    envs: list | None  # [M*n] Gymnasium environments (Gymnasium tasks only)
+    datas: list | None  # [M][n] MjData per condition (the project's tasks only)
+    pushed: list | None  # [M] bool: the condition pushes the body (the project's tasks only)
+
+
+class _Warnings:
+    """The rollouts' counters of the MuJoCo warnings that mark a divergence (UNSTABLE_WARNINGS),
+    as live views of MjData.warning."""
+
+    def __init__(self, jobs: list):
+        self.rows = [[d.warning[int(w)] for w in UNSTABLE_WARNINGS] for _, d in jobs]
+        self.every = [w for row in self.rows for w in row]
+        self.seen = 0  # their sum when last looked at (0: a counter left from before is looked at once)
+
+    def unstable(self, live: np.ndarray) -> list[int]:
+        """The live rollouts (live [M*n] bool) with an unstable warning, each time one is new."""
+        total = sum(map(_NUMBER, self.every))  # counters only grow: a change means a new warning
+        if total == self.seen:
+            return []
+        self.seen = total
+        return [idx for idx in np.flatnonzero(live) if any(w.number for w in self.rows[idx])]
+
+
+def _check_sample(task, policy, conditions, n, key, start_t, horizon, noise, budget) -> tuple[int, np.ndarray]:
+    """The sample's arguments checked before any work (ValueError naming the wrong one); returns
+    the horizon H and the unit action noise [M, n, H, dU] (drawn from key when not given)."""
+    _check_counts(task, conditions, n, start_t)
+    if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1):
+        raise ValueError(f"budget must be a positive number of steps or None, got {budget!r}")
+    M, T, dX, dU = len(conditions), task.T, task.dX, task.dU
+    if hasattr(policy, "check"):
+        policy.check(M, T, dX, dU)
+    if not 0 <= start_t < T:
+        raise ValueError(f"start_t must be in [0, {T}) for {task.id}, got {start_t}")
+    H = T - start_t if horizon is None else int(horizon)
+    if not 1 <= H <= T - start_t:
+        raise ValueError(f"horizon must be in [1, {T - start_t}] from start_t={start_t} (T={T}), got {horizon}")
+    if noise is None:
+        if key is None:
+            raise ValueError("sample needs a key or the action noise")
+        return H, unit_noise(key, (M, n, H, dU))
+    noise = np.asarray(noise, np.float64)
+    if noise.shape != (M, n, H, dU):
+        raise ValueError(f"noise must have shape {(M, n, H, dU)} (M, n, horizon, dU), got {noise.shape}")
+    return H, noise
 
 
 def unit_noise(key, shape: tuple[int, ...]) -> np.ndarray:

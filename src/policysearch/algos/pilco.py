@@ -175,19 +175,36 @@ def optimize(cost, goal, model: gp.GPModel, K: jax.Array, k: jax.Array, Su: jax.
 
 def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State, dict]:
     """One iteration from rollouts of `policy(...)`. Returns (state, metrics)."""
-    conds = task.train_conditions
     M, N = check_trajectories(task, traj)
     t0 = time.perf_counter()
-    goals = task.condition_goals(conds)
+    goals = task.condition_goals(task.train_conditions)
     out, events = {}, []
-    # 1. the samples' costs and metrics, their transitions into the buffer
     inputs, targets = np.array(state.inputs), np.array(state.targets)
-    C, stored, new = inputs.shape[0], int(state.stored), 0
-    starts = []
-    for m, c in enumerate(conds):
-        X, U = np.asarray(traj.X[m]), np.asarray(traj.U[m])
+    starts, stored, new = _record(task, traj, goals, inputs, targets, int(state.stored), out)
+    key, sub = jax.random.split(state.key)
+    rng = np.random.default_rng(np.asarray(sub))  # the raw key's two words seed the choice of points
+    params, fitted, model = _fit_gps(config, state, inputs, targets, stored, new, rng, out, events)
+    tp = time.perf_counter()
+    new_ctrl = _improve(config, task, jax.tree.map(np.asarray, state.ctrl), model, starts, goals, out, events)
+    out["time/policy_s"] = time.perf_counter() - tp
+    metrics = {k_: (nanmean(v) if isinstance(v, list) else v) for k_, v in out.items()}
+    for name in ("cost", "metric", "predicted", "predicted_before"):
+        metrics[name] = nanmean([out[f"cond{m}/{name}"] for m in range(M)])
+    metrics["events"] = ";".join(events)
+    metrics["time/update_s"] = time.perf_counter() - t0
+    state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + int(np.sum(traj.lengths)),
+                  jax.device_put(new_ctrl), params, np.asarray(fitted), inputs, targets, np.asarray(stored))
+    return state, metrics
+
+
+def _record(task, traj: Trajectories, goals, inputs: np.ndarray, targets: np.ndarray, stored: int, out: dict):
+    """The samples' costs and metrics into `out`, their transitions into the ring buffer
+    (inputs [C, dX + dU], targets [C, dX], in place). Returns (each condition's valid start
+    states [n_m, dX], the transitions stored so far, those added now)."""
+    C, new, starts = inputs.shape[0], 0, []
+    for m, c in enumerate(task.train_conditions):
         goal = jnp.asarray(goals[m]) if goals.size else None
-        X, U, cost, valid = sample_costs(task, X, U, traj.diverged[m], goal)
+        X, U, cost, valid = sample_costs(task, np.asarray(traj.X[m]), np.asarray(traj.U[m]), traj.diverged[m], goal)
         out[f"cond{m}/cost"] = nanmean(np.where(valid, cost.sum(axis=1), np.nan))
         record_condition(out, task, m, c, X, U, valid.any())
         starts.append(X[valid, 0] if valid.any() else np.zeros((0, task.dX)))
@@ -196,33 +213,46 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
         slots = (stored + np.arange(len(Z))) % C
         inputs[slots], targets[slots] = Z, Y
         stored, new = stored + len(Z), new + len(Z)
-    # 2. the GPs
-    key, sub = jax.random.split(state.key)
-    rng = np.random.default_rng(np.asarray(sub))  # the raw key's two words seed the choice of points
+    return starts, stored, new
+
+
+def _fit_gps(config: Config, state: State, inputs, targets, stored: int, new: int, rng, out: dict, events: list):
+    """The GPs fitted to up to max_points of the buffer (warm-started from the last fit; refitted
+    from scratch once if that is not finite). Returns (hyperparameters, fitted, the conditioned
+    model or None: fewer than 2 transitions, or no finite fit, which keeps the old parameters)."""
     params, fitted = state.gp_params, bool(state.gp_fitted)
+    C = inputs.shape[0]
+    if min(stored, C) < 2:
+        return params, fitted, None
+    idx = choose_points(stored, new, C, config.max_points, config.recent_frac, rng)
+    Z, Y = jnp.asarray(inputs[idx]), jnp.asarray(targets[idx])
+    tg = time.perf_counter()
+    params, nll = gp.fit(Z, Y, params if fitted else gp.initial_params(Z, Y), iters=config.gp_iters)
+    if not np.all(np.isfinite(np.asarray(nll))):
+        events.append("gp:refit")
+        params, nll = gp.fit(Z, Y, gp.initial_params(Z, Y), iters=config.gp_iters)
     model = None
-    if min(stored, C) >= 2:
-        idx = choose_points(stored, new, C, config.max_points, config.recent_frac, rng)
-        Z, Y = jnp.asarray(inputs[idx]), jnp.asarray(targets[idx])
-        tg = time.perf_counter()
-        start = params if fitted else gp.initial_params(Z, Y)
-        params, nll = gp.fit(Z, Y, start, iters=config.gp_iters)
-        if not np.all(np.isfinite(np.asarray(nll))):
-            events.append("gp:refit")
-            params, nll = gp.fit(Z, Y, gp.initial_params(Z, Y), iters=config.gp_iters)
-        if np.all(np.isfinite(np.asarray(nll))):
-            fitted = True
-            model = gp.condition(params, Z, Y)
-            out["gp/nll"] = float(np.mean(np.asarray(nll))) / len(idx)
-        else:
-            events.append("gp:nonfinite")
-            params = state.gp_params
-        out["gp/points"] = float(len(idx))
-        out["time/gp_s"] = time.perf_counter() - tg
-    # 3. the controllers
-    ctrl = jax.tree.map(np.asarray, state.ctrl)
+    if np.all(np.isfinite(np.asarray(nll))):
+        fitted = True
+        model = gp.condition(params, Z, Y)
+        out["gp/nll"] = float(np.mean(np.asarray(nll))) / len(idx)
+    else:
+        events.append("gp:nonfinite")
+        params = state.gp_params
+    out["gp/points"] = float(len(idx))
+    out["time/gp_s"] = time.perf_counter() - tg
+    return params, fitted, model
+
+
+def _improve(config: Config, task, ctrl: LinearGaussian, model, starts: list, goals, out: dict,
+             events: list) -> LinearGaussian:
+    """Each condition's controller optimized on the model's predicted cost from its start states'
+    mean and covariance (in threads side by side); a condition without a model, a start or a
+    finite result keeps its controller (and says why in events). The predicted costs before and
+    after go into `out`."""
     K, k = ctrl.K.copy(), ctrl.k.copy()
-    tp = time.perf_counter()
+    M = K.shape[0]
+
     def improve(m: int):
         """Condition m's optimized (K, k, J before, J after), or None without a model or a start."""
         if model is None or len(starts[m]) == 0:
@@ -254,16 +284,7 @@ def step(config: Config, task, state: State, traj: Trajectories) -> tuple[State,
             events.append(f"cond{m}:nonfinite")
             continue
         K[m], k[m] = Km, km
-    out["time/policy_s"] = time.perf_counter() - tp
-    new_ctrl = LinearGaussian(K, k, ctrl.S, ctrl.chol_S, ctrl.P)
-    metrics = {k_: (nanmean(v) if isinstance(v, list) else v) for k_, v in out.items()}
-    for name in ("cost", "metric", "predicted", "predicted_before"):
-        metrics[name] = nanmean([out[f"cond{m}/{name}"] for m in range(M)])
-    metrics["events"] = ";".join(events)
-    metrics["time/update_s"] = time.perf_counter() - t0
-    state = State(state.iteration + 1, key, state.samples + M * N, state.env_steps + int(np.sum(traj.lengths)),
-                  jax.device_put(new_ctrl), params, np.asarray(fitted), inputs, targets, np.asarray(stored))
-    return state, metrics
+    return LinearGaussian(K, k, ctrl.S, ctrl.chol_S, ctrl.P)
 
 
 def memory_bytes(config: Config, task) -> int:

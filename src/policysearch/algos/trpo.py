@@ -382,99 +382,132 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     t0 = time.perf_counter()
     net = config.network()
     observe = observation_fn(task)
-    vine = config.rollouts == "vine"
     traj, conds = batch.trunks, list(batch.conds)
     M = traj.X.shape[0]
     keep = ~traj.diverged[:, 0]  # [B]: diverged rollouts are dropped
     valid = traj.valid[:, 0] & keep[:, None]  # [B, H]
     obs = np.asarray(observe(jnp.asarray(traj.X[:, 0])))  # [B, H, dO]
     rewards = _rewards(task, conds, traj)[:, 0]  # [B, H]
+    terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(len(keep), bool)
     events = [f"trpo:diverged_rollouts={int((~keep).sum())}"] if not keep.all() else []
-
-    # running observation statistics, then the same policy and value function under them
-    count, mean, var = _merge_stats(float(state.obs_count), np.asarray(state.obs_mean), np.asarray(state.obs_var),
-                                    obs[valid])
-    params, value = state.policy, state.value
-    if config.normalize_obs and count > 0:
-        m1, s1 = jnp.asarray(mean), jnp.asarray(np.maximum(np.sqrt(var), STD_FLOOR))
-        params, value = pol.rewhiten_to(params, m1, s1), pol.rewhiten_to(value, m1, s1)
-
+    count, mean, var, params, value = _whiten(config, state, obs[valid])
+    r_count, r_mean, r_var, scale = _reward_scale(config, state, rewards, valid)
     key, k_vf = jax.random.split(state.key)
     metrics: dict = {}
-    B, H = valid.shape
+
     # the valid steps, flattened and padded with weight 0 to a power of two (few compiled shapes)
     rows, cols = np.nonzero(valid)
     n_valid = rows.size
     size = _bucket(n_valid)
     pad = lambda a: _pad_to(a, size)  # noqa: E731
     flat_obs = jnp.asarray(pad(obs[rows, cols]))
-    flat_act = jnp.asarray(pad(traj.U[rows, 0, cols]))
-    w = pad(np.ones(n_valid))
-    terminated = np.asarray(traj.done[:, 0]) if traj.done is not None else np.zeros(B, bool)
-    v = np.zeros((B, H))
-    v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:n_valid]
-    end_v = None  # V of the state after each rollout's last action, where it was observed
-    if traj.final is not None:
-        final_obs = np.asarray(observe(jnp.asarray(traj.final[:, 0])))
-        end_v = np.asarray(_values(net, value, jnp.asarray(_pad_to(final_obs, _bucket(B)))))[:B]
-        end_v = np.where(np.isfinite(end_v), end_v, 0.0)
-    # the rewards the value function learns: divided by the running std of the discounted return
-    r_count, r_mean, r_var = float(state.ret_count), float(state.ret_mean), float(state.ret_var)
-    scale = 1.0
-    if config.normalize_reward:
-        sums = discounted_sums(np.where(valid, rewards, 0.0), config.gamma)[valid]
-        r_count, r_mean, r_var = _merge_stats(r_count, np.asarray([r_mean]), np.asarray([r_var]),
-                                              sums[np.isfinite(sums)][:, None])  # a NaN reward is skipped
-        r_mean, r_var = float(r_mean[0]), float(r_var[0])
-        scale = 1.0 / np.sqrt(r_var + 1e-8)
-    Bp = _bucket(B)  # rows padded too, for GAE's compiled scan
-    grow = lambda a: _pad_to(a, Bp)  # noqa: E731
-    adv, ret = trpo.gae(jnp.asarray(grow(rewards * scale)), jnp.asarray(grow(v)), jnp.asarray(grow(valid)),
-                        jnp.asarray(grow(terminated)), config.gamma, config.gae_lambda,
-                        None if end_v is None else jnp.asarray(grow(end_v)))
-    adv, ret = np.asarray(adv)[:B], np.asarray(ret)[:B]
-    flat_ret = jnp.asarray(pad(ret[rows, cols]))
-    if vine:
-        # Q of each branch: its H rewards, then the value function at its last state (0 after a
-        # termination), so that a branch sees past its own horizon.
-        tail = np.asarray(_values(net, value, jnp.asarray(batch.end_obs)))
-        q = np.asarray(batch.q) * scale + config.gamma ** config.vine_horizon * np.where(batch.end_alive, tail, 0.0)
-        ok_states = np.all(np.isfinite(q), -1)
-        if not ok_states.all():
-            events.append(f"trpo:diverged_branches={int((~ok_states).sum())}")
-        q = np.where(ok_states[:, None], q, 0.0)
-        new, stats = _policy_step(net, params, jnp.asarray(batch.obs), jnp.asarray(batch.actions), jnp.asarray(q),
-                                  jnp.asarray(ok_states, float), config.max_kl, config.cg_iters, config.cg_damping,
-                                  config.backtracks, config.backtrack_ratio, True)
+    w = jnp.asarray(pad(np.ones(n_valid)))
+    adv, ret = _advantages(config, net, value, observe, traj, rewards * scale, valid, terminated, flat_obs,
+                           rows, cols)
+    if config.rollouts == "vine":
+        new, stats = _vine_step(config, net, params, value, batch, scale, events)
         metrics["branch_steps"] = int(batch.branch_steps)
     else:
         a = adv[rows, cols]
         if n_valid > 1:
             a = (a - a.mean()) / max(float(a.std()), 1e-8)
-        new, stats = _policy_step(net, params, flat_obs, flat_act, jnp.asarray(pad(a)), jnp.asarray(w),
-                                  config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
+        new, stats = _policy_step(net, params, flat_obs, jnp.asarray(pad(traj.U[rows, 0, cols])), jnp.asarray(pad(a)),
+                                  w, config.max_kl, config.cg_iters, config.cg_damping, config.backtracks,
                                   config.backtrack_ratio, False)
     # the value function, on the trajectories' GAE targets (after the policy step, which used the old one)
-    vf_steps = config.vf_epochs * max(1, -(-size // config.vf_batch))  # epochs over the padded batch (few shapes)
-    vf_loss = float("nan")
+    metrics["value_loss"] = float("nan")
     if config.vf_epochs > 0 and n_valid > 0:
-        fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, flat_ret, jnp.asarray(w), k_vf,
-                                              vf_steps, config.vf_batch, config.vf_lr)
+        vf_steps = config.vf_epochs * max(1, -(-size // config.vf_batch))  # epochs over the padded batch
+        fitted, vf_opt, _, after = _value_fit(net, value, state.vf_opt, flat_obs, jnp.asarray(pad(ret[rows, cols])),
+                                              w, k_vf, vf_steps, config.vf_batch, config.vf_lr)
         if bool(all_finite(fitted)) and np.isfinite(float(after)):
-            value, vf_loss = fitted, float(after)
+            value, metrics["value_loss"] = fitted, float(after)
             state = state._replace(vf_opt=vf_opt)
         else:
             events.append("trpo:nonfinite_value_fit")
-    metrics["value_loss"] = vf_loss
 
     stats = {k: float(v) for k, v in stats.items()}
     if not stats.pop("finite") or not bool(all_finite(new)):
         events.append("trpo:nonfinite_step")
         new = params
         stats.update(kl=0.0, line_search_ok=0.0, step_fraction=0.0, surrogate_gain=0.0)
-    # the reported returns and metrics: of whole episodes (terminated or run to the horizon),
-    # not of those cut by iteration_steps (all kept rollouts if every one was cut)
-    whole = keep & (terminated | (traj.valid[:, 0].sum(-1) == H))
+    steps_now = int(traj.valid.sum()) + metrics.get("branch_steps", 0)
+    metrics.update({
+        **_episodes(task, traj, conds, rewards, keep, terminated, events), **stats,
+        "env_steps_iteration": steps_now, "events": ";".join(events), "time/update_s": time.perf_counter() - t0,
+    })
+    state = state._replace(iteration=state.iteration + 1, key=key, samples=state.samples + M,
+                           env_steps=state.env_steps + steps_now, policy=new, value=value,
+                           obs_count=jnp.asarray(count), obs_mean=jnp.asarray(mean), obs_var=jnp.asarray(var),
+                           ret_count=jnp.asarray(r_count), ret_mean=jnp.asarray(r_mean), ret_var=jnp.asarray(r_var))
+    return state, metrics
+
+
+def _whiten(config: Config, state: State, obs: np.ndarray):
+    """The running observation statistics merged with this batch's valid observations obs [n, dO],
+    and the policy and value function re-expressed under them (the same functions).
+    Returns (count, mean [dO], var [dO], policy, value)."""
+    count, mean, var = _merge_stats(float(state.obs_count), np.asarray(state.obs_mean), np.asarray(state.obs_var),
+                                    obs)
+    params, value = state.policy, state.value
+    if config.normalize_obs and count > 0:
+        m1, s1 = jnp.asarray(mean), jnp.asarray(np.maximum(np.sqrt(var), STD_FLOOR))
+        params, value = pol.rewhiten_to(params, m1, s1), pol.rewhiten_to(value, m1, s1)
+    return count, mean, var, params, value
+
+
+def _reward_scale(config: Config, state: State, rewards: np.ndarray, valid: np.ndarray):
+    """The running statistics of the discounted return merged with this batch's (rewards, valid
+    [B, H]), and the factor the value function's rewards are scaled by: 1 / their running std
+    (1 with normalize_reward off). Returns (count, mean, var, scale)."""
+    r_count, r_mean, r_var = float(state.ret_count), float(state.ret_mean), float(state.ret_var)
+    if not config.normalize_reward:
+        return r_count, r_mean, r_var, 1.0
+    sums = discounted_sums(np.where(valid, rewards, 0.0), config.gamma)[valid]
+    r_count, r_mean, r_var = _merge_stats(r_count, np.asarray([r_mean]), np.asarray([r_var]),
+                                          sums[np.isfinite(sums)][:, None])  # a NaN reward is skipped
+    return r_count, float(r_mean[0]), float(r_var[0]), 1.0 / np.sqrt(float(r_var[0]) + 1e-8)
+
+
+def _advantages(config: Config, net, value, observe, traj: Trajectories, rewards, valid, terminated, flat_obs,
+                rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """GAE's advantages and returns [B, H] of the trunks' (scaled) rewards [B, H], with the value
+    function at their valid steps (flat_obs, at (rows, cols)) and, where the sampler observed it,
+    at the state after each rollout's last action (a cut rollout is bootstrapped from it)."""
+    B, H = valid.shape
+    v = np.zeros((B, H))
+    v[rows, cols] = np.asarray(_values(net, value, flat_obs))[:rows.size]
+    end_v = None
+    if traj.final is not None:
+        final_obs = np.asarray(observe(jnp.asarray(traj.final[:, 0])))
+        end_v = np.asarray(_values(net, value, jnp.asarray(_pad_to(final_obs, _bucket(B)))))[:B]
+        end_v = np.where(np.isfinite(end_v), end_v, 0.0)
+    Bp = _bucket(B)  # rows padded too, for GAE's compiled scan
+    grow = lambda a: jnp.asarray(_pad_to(a, Bp))  # noqa: E731
+    adv, ret = trpo.gae(grow(rewards), grow(v), grow(valid), grow(terminated), config.gamma, config.gae_lambda,
+                        None if end_v is None else grow(end_v))
+    return np.asarray(adv)[:B], np.asarray(ret)[:B]
+
+
+def _vine_step(config: Config, net, params, value, batch, scale: float, events: list):
+    """The policy step on the vine's branches: Q of each branch is its H (scaled) rewards, then
+    the value function at its last state (0 after a termination), so that a branch sees past its
+    own horizon. A state with a non-finite Q is left out (and counted in events)."""
+    tail = np.asarray(_values(net, value, jnp.asarray(batch.end_obs)))
+    q = np.asarray(batch.q) * scale + config.gamma ** config.vine_horizon * np.where(batch.end_alive, tail, 0.0)
+    ok_states = np.all(np.isfinite(q), -1)
+    if not ok_states.all():
+        events.append(f"trpo:diverged_branches={int((~ok_states).sum())}")
+    q = np.where(ok_states[:, None], q, 0.0)
+    return _policy_step(net, params, jnp.asarray(batch.obs), jnp.asarray(batch.actions), jnp.asarray(q),
+                        jnp.asarray(ok_states, float), config.max_kl, config.cg_iters, config.cg_damping,
+                        config.backtracks, config.backtrack_ratio, True)
+
+
+def _episodes(task, traj: Trajectories, conds, rewards, keep, terminated, events: list) -> dict:
+    """The reported returns and metric: of whole episodes (terminated or run to the horizon), not
+    of those cut by iteration_steps (all kept rollouts if every one was cut)."""
+    whole = keep & (terminated | (traj.valid[:, 0].sum(-1) == traj.valid.shape[-1]))
     report = whole if whole.any() else keep
     if not whole.any() and keep.any():  # iteration_steps is shorter than an episode at `samples` in lockstep
         events.append("trpo:every_rollout_cut")
@@ -483,18 +516,7 @@ def step(config: Config, task, state: State, batch) -> tuple[State, dict]:
     if not isinstance(task, GymTask):  # the task suite: its own metric
         per = [task.metric(traj.X[m], traj.U[m], c) for m, c in enumerate(conds) if report[m]]
         metric = nanmean(np.concatenate(per)) if per else float("nan")
-    branch = metrics.get("branch_steps", 0)
-    steps_now = int(traj.valid.sum()) + branch
-    metrics.update({
-        "metric": metric, "return_mean": ret_mean, "return_std": ret_std, "episode_length": length,
-        **stats, "env_steps_iteration": steps_now, "events": ";".join(events),
-        "time/update_s": time.perf_counter() - t0,
-    })
-    state = state._replace(iteration=state.iteration + 1, key=key, samples=state.samples + M,
-                           env_steps=state.env_steps + steps_now, policy=new, value=value,
-                           obs_count=jnp.asarray(count), obs_mean=jnp.asarray(mean), obs_var=jnp.asarray(var),
-                           ret_count=jnp.asarray(r_count), ret_mean=jnp.asarray(r_mean), ret_var=jnp.asarray(r_var))
-    return state, metrics
+    return {"metric": metric, "return_mean": ret_mean, "return_std": ret_std, "episode_length": length}
 
 
 def evaluate(config: Config, task, state: State, sampler: Sampler) -> dict:
