@@ -37,8 +37,7 @@ def _median_hit(spec, results, task, label) -> float:
     th = spec.thresholds[task]
     hits = [bench.to_threshold(r["rows"], spec.x, spec.metric, th) for r in results
             if r["key"][0] == task and r["key"][1] == label and r["status"] == "done"]
-    reached = [h for h in hits if np.isfinite(h)]
-    return float(np.median(hits)) if hits and len(reached) * 2 > len(hits) else float("inf")
+    return bench.median_hit(hits)
 
 
 def _finals(results, task, label) -> list[float]:

@@ -154,7 +154,7 @@ def claims(spec, results) -> list[str]:
                 best = [best_distance(r, spec.x, spec.metric, paper_n) for r in runs]
                 hits = [bench.to_threshold(r, spec.x, spec.metric, bench.Threshold(paper_m, below=False)) for r in runs]
                 reached = [h for h in hits if np.isfinite(h)]
-                hit = float(np.median([h if np.isfinite(h) else np.inf for h in hits]))
+                hit = bench.median_hit(hits)
                 rows.append((f"swimmer: {algo.split('-')[0].upper()} on the network with 100 samples per iteration "
                              f"reaches {paper_m:g} m after {paper_n:,} samples" if v.label.endswith("-100") else
                              f"swimmer: {v.label} (the paper reports the 100-sample variant only)",

@@ -61,6 +61,7 @@ from policysearch.tasks import make  # noqa: E402
 from policysearch.tasks.base import Task  # noqa: E402
 
 import cold_start  # noqa: E402  (benchmarks/cold_start.py)
+from _page import section_of  # noqa: E402
 from _tasks import FRAME_SKIP, QuadraticTask, chain_task, headline_chain_task, point_mass_task  # noqa: E402
 
 T = 100  # control steps per episode of the per-part table
@@ -76,6 +77,9 @@ SUITE = ("reacher2d", "peg2d", "peg3d", "octopus", "swimmer", "hopper", "walker"
 """The registered tasks whose full lqr iterations are timed (--quick: reacher2d only)."""
 COLD_RATIO_TARGET, FIRST_ROW_TARGET_S, LISTING_TARGET_S = 2.0, 5.0, 0.5
 LISTINGS = (["--help"], ["train", "--help"], ["tasks"], ["algos"])  # as cold_start.main times them
+OTHER_SECTIONS = ("## Baselines: one update", "## iLQR: one iteration on the humanoid")
+"""Sections of docs/benchmarks.md written by benchmarks/baseline_timing.py and ilqr_timing.py
+(each replaces its own): --write carries them over from the file it replaces."""
 
 CONFIG = lqr_flm.Config()  # the lqr defaults (samples = 5, buffer_size = 20, gmm_warm_iters = 1)
 BUFFER = CONFIG.buffer_size
@@ -766,6 +770,10 @@ def write_markdown(path: str, tables: list[tuple[str, list[str], list[list[str]]
     import trpo_sampling
 
     parts += trpo_sampling.markdown_section()
+    for heading in OTHER_SECTIONS:  # the sections other scripts write into the file stay as they are
+        section = section_of(Path(path), heading)
+        if section:
+            parts += section + [""]
     with open(path, "w") as f:
         f.write("\n".join(parts))
 
