@@ -227,6 +227,12 @@ def test_kept_data_stands_for_a_finished_job_whose_run_is_gone_and_only_then(tmp
     other = dataclasses.replace(spec.variants[0], config=dataclasses.replace(spec.variants[0].config, kl_step=0.5))
     bench.execute(bench.jobs(dataclasses.replace(spec, variants=(other,)), tmp_path / "d", keep), serial=True)
     assert len(calls) == 1  # other settings: trained
+    (kept / "metrics.csv").write_text("iteration,samples\n1,abc\n")  # damaged: it fails its own job, not the sweep
+    job_list = bench.jobs(spec, tmp_path / "e", keep)
+    bench.check_jobs(job_list, "spec")
+    damaged = bench.execute(job_list, serial=True)
+    assert damaged[0]["status"] == "failed" and "metrics.csv" in damaged[0]["error"], damaged[0]
+    assert damaged[1]["status"] == "done" and damaged[1]["kept"]
 
 
 def test_an_address_without_ray_says_how_to_install_it(tmp_path, monkeypatch):

@@ -116,6 +116,19 @@ def test_eval_samples_many_episodes_in_chunks_with_the_same_result(tmp_path, mon
     monkeypatch.setattr(run, "EVAL_CHUNK", 100)
     metrics = lambda r: [c["metric"] for c in r["conditions"]]  # noqa: E731
     assert metrics(evaluate(EvalConfig(run=out, episodes=5))) == pytest.approx(metrics(mean), rel=1e-12)
+    # a task's extras are averaged per episode across unequal chunks (3 + 1), not per chunk: an extra
+    # that copies the metric equals it; a scalar extra counts for each of its chunk's episodes
+    import numpy as np
+
+    from policysearch import tasks
+
+    cls = type(tasks.make("reacher2d"))
+    monkeypatch.setattr(cls, "metric_extras", lambda self, X, U, c: {"copy": np.asarray(self.metric(X, U, c)),
+                                                                     "one": 1.0})
+    monkeypatch.setattr(run, "EVAL_CHUNK", 3)
+    rows = evaluate(EvalConfig(run=out, noise=True, episodes=4))["conditions"]
+    assert [r["copy"] for r in rows] == pytest.approx([r["metric"] for r in rows], rel=1e-12)
+    assert [r["one"] for r in rows] == [1.0] * len(rows)
 
 
 def test_eval_and_render_refuse_a_checkpoint_whose_policy_holds_nan(gps_run, tmp_path):

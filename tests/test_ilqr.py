@@ -282,6 +282,26 @@ def test_ilqr_that_cannot_descend_says_so_at_the_default_tolerance_and_keeps_its
     assert res.costs[0] == res.costs[-1]
 
 
+def test_ilqr_converges_where_the_control_hessian_is_singular_without_regularization(monkeypatch):
+    """No action cost at the last step (whose action moves nothing the cost sees): Q_uu is 0
+    there at mu = 0, so the unregularized check of convergence uses mu_min instead."""
+    task = SpringMass()
+    plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))
+    expand = ilqr.cost_expansion
+
+    def no_last_action_cost(*args):
+        ls, lv, lss, lvs, lvv = (np.array(a) for a in expand(*args))
+        lv[-1], lvs[-1], lvv[-1] = 0.0, 0.0, 0.0
+        return ls, lv, lss, lvs, lvv
+
+    monkeypatch.setattr(ilqr, "cost_expansion", no_last_action_cost)
+    traj = plant.rollout(np.zeros((task.T, 1)))
+    A, B, G = plant.linearize(traj)
+    assert not ilqr.backward(A, B, *no_last_action_cost(plant, traj, G), 0.0).ok  # singular at mu = 0
+    res = ilqr.optimize(plant, np.zeros((task.T, 1)), iterations=50)
+    assert res.reason == "converged", (res.reason, res.iterations)
+
+
 def test_a_diverged_rollout_repeats_its_last_state_within_bounds():
     task = SpringMass()
     plant = ilqr.Plant(task, task.train_conditions[0], ilqr.Config(threads=1))

@@ -146,7 +146,8 @@ class Job:
         the first row that reaches the budget (a planner: after its iterations)."""
         if self.iterations is not None:
             return rows[:self.iterations]
-        end = next((i for i, r in enumerate(rows) if float(r[self.x]) >= self.budget), len(rows) - 1)
+        end = next((i for i, r in enumerate(rows) if r.get(self.x) not in (None, "") and float(r[self.x]) >= self.budget),
+                   len(rows) - 1)
         return rows[:end + 1]
 
 
@@ -415,6 +416,8 @@ def grow(config: TrainConfig, budget: float, x: str = "samples", chunk: int | No
     while not rows or float(rows[-1][x]) < budget:
         done = float(rows[-1][x]) if rows else 0.0
         per = float(rows[-1][x]) - float(rows[-2][x]) if len(rows) > 1 else done
+        if rows and per <= 0:  # the latest iteration drew none (e.g. env_steps of rollouts all diverged at once)
+            per = done / len(rows)  # the run's own mean share
         if rows and per <= 0:
             raise SpecError(f"the run in {config.out} drew no {x} in its iteration {len(rows)} ({config.algo} may be a "
                             f"planner): give its variant `iterations` in the SPEC instead of a budget")
@@ -478,6 +481,19 @@ def run_job(job: Job) -> dict:
         jax.clear_caches()
 
 
+def _kept_finished(job: Job) -> bool:
+    """Whether the job's kept data stands for it (`archive.kept_rows`); a damaged kept file
+    counts as none here, so that it fails its own job when run (`run_job`), not the sweep."""
+    from policysearch import archive, rundir
+
+    if job.kept is None:
+        return False
+    try:
+        return archive.kept_rows(job.config, job.kept, job.finished) is not None
+    except rundir.RunDirError:
+        return False
+
+
 def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memory: bool = True) -> None:
     """What `train` checks before its first iteration (the task made, the algorithm's needs and
     settings, with `memory` an iteration's memory here), once per task and variant, before any
@@ -490,7 +506,6 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
     Raises:
       SpecError: naming the SPEC, the task, the variant and what `train` would have said.
     """
-    from policysearch import archive
     from policysearch.run import metrics_columns, preflight
 
     seen, columns = set(), set()
@@ -500,9 +515,7 @@ def check_jobs(job_list: list[Job], source: str, metric: str | None = None, memo
             continue
         seen.add(key)
         try:
-            started = (job.out / "checkpoint.npz").is_file() or (job.kept is not None
-                                                                 and archive.kept_rows(job.config, job.kept,
-                                                                                       job.finished) is not None)
+            started = (job.out / "checkpoint.npz").is_file() or _kept_finished(job)
             algo, task = preflight(job.config, memory=memory and not started)
         except InputError as e:
             raise SpecError(f"{source}: task {job.task}, variant {job.label}: {e}") from None

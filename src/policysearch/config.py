@@ -330,7 +330,9 @@ class ILQRConfig:
     mu_factor: float = 1.6  # the schedule's base factor (Tassa et al.: 1.6)
     backtracks: int = 10  # line-search steps alpha = 1, 1/2, ... tried
     min_ratio: float = 0.0  # accept a step whose cost falls by this times the predicted fall (and > 0)
-    tol: float = 1e-7  # converged when the predicted fall of the full step is below tol * |cost|
+    # converged when the predicted fall of the full step is below tol * |cost|, at the current mu and
+    # without regularization
+    tol: float = 1e-7
     fd_eps: float = 1e-6  # finite-difference step of the derivatives
     centred: bool = True  # central differences in mjd_transitionFD (False: forward, half the cost)
     limits: Literal["none", "squash"] = "none"  # control limits: none, or u = mid + half tanh(v) within ctrlrange

@@ -25,13 +25,15 @@ Backward pass: `lqr.backward` on the deviations (ds, dv) with Levenberg-Marquard
 regularization of the control Hessian, Q~_uu = Q_uu + mu I, giving dv = k + K ds
 (`regularize="control"`); or Tassa et al.'s state regularization, mu I on V_ss with V updated
 from the unregularized Q (`regularize="state"`, their eq. 10-11). The
-predicted change of a step alpha is alpha dV_1 + alpha^2 dV_2 with dV_1 = sum k^T Q_u,
-dV_2 = sum 1/2 k^T Q_uu k (unregularized Q). A forward pass v = v_hat + alpha k + K (s - s_hat)
+predicted change of a step alpha is alpha dV_1 + alpha^2 dV_2, the unregularized quadratic
+model's change under the gains themselves (`_predicted_change`: exact at every alpha, whatever
+mu made the gains; docs/maths.md sec. 5.2). A forward pass v = v_hat + alpha k + K (s - s_hat)
 over alpha = 1, 1/2, ... accepts the first rollout whose cost falls by more than 0 and by at
 least `min_ratio` times the prediction. mu's schedule is Tassa et al.'s: after a success
 delta = min(1/f, delta/f), mu = mu delta (0 below mu_min); after a failure (Q~_uu not
 positive definite, or no step accepted) delta = max(f, delta f), mu = max(mu_min, mu delta).
-The planner stops when the predicted fall is below tol |cost| ("converged"), or when mu
+The planner stops when the predicted fall is below tol |cost| both at the current mu and
+at mu = 0 (mu_min where Q_uu is singular without regularization) ("converged"), or when mu
 passes mu_max ("no_descent": no step decreases the cost even at the largest regularization),
 keeping the best plan it found.
 
@@ -208,8 +210,10 @@ class Plant:
             states[t] = self.get()
             x = self.x()
             if not np.all(np.isfinite(x)) or np.any(np.abs(x) > task.max_abs_state):
-                diverged = True  # the rest repeats the last state within bounds (never zeros: a restart
-                X[t:], Vs[t:], states[t:] = X[max(t - 1, 0)], 0.0, states[max(t - 1, 0)]  # from them goes on)
+                # the rest repeats the last state within bounds, so that a restart from them goes on from
+                # a state, never from zeros (at t = 0 there is none: the start itself, X left at zeros)
+                diverged = True
+                X[t:], Vs[t:], states[t:] = X[max(t - 1, 0)], 0.0, states[max(t - 1, 0)]
                 break
             X[t] = x
             if policy is not None:
@@ -442,12 +446,17 @@ def iterate(plant: Plant, traj: Trajectory, schedule: Schedule, start: np.ndarra
     ls, lv, lss, lvs, lvv = cost_expansion(plant, traj, G, t0)
     J = float(np.sum(traj.cost))
     steps = 0
+    plain = None  # the step at mu = 0 (or mu_min), made once when first needed
     while True:
         gains = backward(A, B, ls, lv, lss, lvs, lvv, schedule.mu, config.regularize)
         if gains.ok and -(gains.dV[0] + gains.dV[1]) < config.tol * abs(J):
             # A large mu shrinks any step (and its predicted fall, as |Q_u|^2 / mu): converged only
-            # when the unregularized step predicts no fall either (Tassa et al. ask mu near 0)
-            plain = gains if schedule.mu == 0 else backward(A, B, ls, lv, lss, lvs, lvv, 0.0, config.regularize)
+            # when the unregularized step predicts no fall either (Tassa et al. ask mu near 0); where
+            # Q_uu is singular without regularization (no action cost), the least regularized one
+            if plain is None:
+                plain = gains if schedule.mu == 0 else backward(A, B, ls, lv, lss, lvs, lvv, 0.0, config.regularize)
+                if not plain.ok:
+                    plain = backward(A, B, ls, lv, lss, lvs, lvv, config.mu_min, config.regularize)
             if plain.ok and -(plain.dV[0] + plain.dV[1]) < config.tol * abs(J):
                 return Step(traj, None, G, schedule, np.nan, "converged", steps)
         if gains.ok:

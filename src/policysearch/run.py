@@ -403,8 +403,9 @@ def _start(cfg: TrainConfig, algo: algos.Algorithm, task, out: Path, console: Co
     if cfg.resume and checkpoint.exists(ckpt):
         check_same_run(cfg, task)
         state, meta = checkpoint.load(ckpt, state)
+        rows = _resumable_rows(out, state, meta)  # checked before the run says it resumes
         console.print(f"[bold]resuming[/] {out} at iteration {int(state.iteration)}")
-        return state, _resumable_rows(out, state, meta), float(meta["wall_s"])
+        return state, rows, float(meta["wall_s"])
     if cfg.resume:
         _refuse_results_without_checkpoint(out)
     for name in ("checkpoint.npz", "checkpoint.json", "learning_curve.png"):  # starting over
@@ -755,7 +756,8 @@ def evaluate(cfg: EvalConfig, console: Console | None = None) -> dict:
     "noise", "episodes", "conditions": [{"split", "index", "name", "metric", extras...}],
     "<split>_metric": mean over the split's conditions}. The network's mean action on the
     training conditions reproduces the run's last policy/train{m} metrics. Episodes are
-    sampled EVAL_CHUNK at a time (the c-th chunk's noise from fold_in(key, c)), with a
+    sampled EVAL_CHUNK at a time (the first chunk's noise from the key itself, as a single
+    chunk's always was, the c-th's from fold_in(key, c)), with a
     progress bar on `console` (stderr by default) when there is more than one chunk.
     Raises RunDirError for a saved policy holding NaN or inf.
     """
@@ -776,7 +778,7 @@ def evaluate(cfg: EvalConfig, console: Console | None = None) -> dict:
             conds = task.conditions(split)
             bar = progress.add_task(f"{split} conditions: episodes", total=cfg.episodes)
             metrics = [[] for _ in conds]  # per condition: each chunk's episode metrics
-            extras = [{} for _ in conds]  # per condition: extra -> sum over chunks of (mean x episodes)
+            extras = [{} for _ in conds]  # per condition: extra -> each chunk's per-episode values
             diverged = np.zeros(len(conds), dtype=int)
             for c, n in enumerate(chunks):
                 noise = None if cfg.noise else np.zeros((len(conds), n, task.T, task.dU))
@@ -785,13 +787,14 @@ def evaluate(cfg: EvalConfig, console: Console | None = None) -> dict:
                 for m, cond in enumerate(conds):
                     metrics[m].append(np.asarray(episode_metric(task, traj, m, cond), dtype=float))
                     for k, v in task.metric_extras(traj.X[m], traj.U[m], cond).items():
-                        extras[m][k] = extras[m].get(k, 0.0) + float(np.mean(v)) * n
+                        v = np.asarray(v, dtype=float)  # [N] per episode (a scalar counts for each episode)
+                        extras[m].setdefault(k, []).append(np.full(n, v) if v.ndim == 0 else v.ravel())
                     diverged[m] += int(np.sum(traj.diverged[m]))
                 progress.update(bar, advance=n)
             values = []
             for m, cond in enumerate(conds):
                 row = {"split": split, "index": m, "name": cond.name, "metric": nanmean(np.concatenate(metrics[m]))}
-                row.update({k: v / cfg.episodes for k, v in extras[m].items()})
+                row.update({k: float(np.mean(np.concatenate(v))) for k, v in extras[m].items()})
                 row["diverged"] = int(diverged[m])
                 out["conditions"].append(row)
                 values.append(row["metric"])
