@@ -30,6 +30,10 @@ ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper3-figure2.toml"
 HEADING = "# Paper 3, Figure 2: network policies against CEM and RWR on the network"
 NETWORK_BASELINES = ("cem-net", "rwr-net")
+# why a job of the SPEC is left unrun on the page (said after the list of jobs not finished)
+NOT_RUN = {("walker", "mdgps-5-walker"): "its setting is the results page's mdgps on the walker, with which every "
+                                         "rollout fell (benchmarks/results.py, WALKER_MDGPS); about 95 minutes per "
+                                         "seed, so not run in this sweep."}
 
 
 def _done(results, task, label) -> list[list[dict]]:
@@ -245,7 +249,9 @@ def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = Fals
                  "start, as in the paper, from samples of the initial controllers (the walker's: the "
                  "demonstration's)."
                  + (f" Made from the finished jobs only; not finished yet (any seed): {'; '.join(missing)}."
-                    if missing else ""),
+                    if missing else "")
+                 + "".join(f" {label} on the {task}: {why}" for (task, label), why in NOT_RUN.items()
+                           if label in _not_run(results).get(task, ())),
                  ""]
     if "walker" in spec.tasks:  # its own table after the harness's, before the next section
         at = page.index("## walker")
