@@ -238,7 +238,8 @@ def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = Fals
     if finished_only and done:  # the page shows what ran; the rest is named in one sentence
         spec = bench.select(spec, tuple(dict.fromkeys(r["key"][0] for r in done)),
                             tuple(dict.fromkeys(r["key"][1] for r in done)))
-    missing = [f"{task}: " + ", ".join(labels) for task, labels in _not_run(results).items()]
+    not_run = _not_run(results)
+    missing = [f"{task}: " + ", ".join(labels) for task, labels in not_run.items()]
     page = bench.page(spec, [r for r in results if r["key"][0] in spec.tasks], img_dir, "img")
     page = page[:next((i for i, line in enumerate(page) if line == "## Not run yet"), len(page))]
     page[0] = HEADING
@@ -251,7 +252,7 @@ def part(runs: Path, img_dir: Path, console: Console, finished_only: bool = Fals
                  + (f" Made from the finished jobs only; not finished yet (any seed): {'; '.join(missing)}."
                     if missing else "")
                  + "".join(f" {label} on the {task}: {why}" for (task, label), why in NOT_RUN.items()
-                           if label in _not_run(results).get(task, ())),
+                           if label in not_run.get(task, ())),
                  ""]
     if "walker" in spec.tasks:  # its own table after the harness's, before the next section
         at = page.index("## walker")
