@@ -144,15 +144,15 @@ def contradictions(spec, results) -> list[str]:
 
 def finished(job: bench.Job) -> dict:
     """The job's result when its run has its budget (or a planner its iterations), or else
-    its kept data does (`job.kept`, with the job's settings), read and not trained; else a
-    result with status "not run" and no rows."""
+    its kept data does (`job.kept`, with the job's settings), read and not trained, up to the
+    budget as `bench.run_job` reads it; else a result with status "not run" and no rows."""
     path = job.out / "metrics.csv"
     rows = read_metrics(path) if path.exists() else []
     kept = False
     if not job.finished(rows) and job.kept is not None:
         rows, kept = archive.kept_rows(job.config, job.kept, job.finished) or [], True
     done = job.finished(rows)
-    return {"key": job.key, "status": "done" if done else "not run", "rows": rows if done else [],
+    return {"key": job.key, "status": "done" if done else "not run", "rows": job.trim(rows) if done else [],
             "error": None, "seconds": 0.0, "kept": kept and done}
 
 

@@ -227,12 +227,21 @@ def test_kept_data_stands_for_a_finished_job_whose_run_is_gone_and_only_then(tmp
     other = dataclasses.replace(spec.variants[0], config=dataclasses.replace(spec.variants[0].config, kl_step=0.5))
     bench.execute(bench.jobs(dataclasses.replace(spec, variants=(other,)), tmp_path / "d", keep), serial=True)
     assert len(calls) == 1  # other settings: trained
+    good = (kept / "metrics.csv").read_text()
     (kept / "metrics.csv").write_text("iteration,samples\n1,abc\n")  # damaged: it fails its own job, not the sweep
     job_list = bench.jobs(spec, tmp_path / "e", keep)
     bench.check_jobs(job_list, "spec")
     damaged = bench.execute(job_list, serial=True)
     assert damaged[0]["status"] == "failed" and "metrics.csv" in damaged[0]["error"], damaged[0]
     assert damaged[1]["status"] == "done" and damaged[1]["kept"]
+    header, first_row, *rest = good.splitlines()
+    at = header.split(",").index("samples")
+    cells = first_row.split(",")
+    cells[at] = ""
+    # a row without samples before the last (which reaches the budget): the kept file is damaged
+    (kept / "metrics.csv").write_text("\n".join([header, ",".join(cells), first_row, *rest]) + "\n")
+    cut = bench.execute(bench.jobs(spec, tmp_path / "f", keep), serial=True)  # a kept row without samples
+    assert cut[0]["status"] == "failed" and "has rows without a value of samples" in cut[0]["error"], cut[0]
 
 
 def test_an_address_without_ray_says_how_to_install_it(tmp_path, monkeypatch):

@@ -146,8 +146,7 @@ class Job:
         the first row that reaches the budget (a planner: after its iterations)."""
         if self.iterations is not None:
             return rows[:self.iterations]
-        end = next((i for i, r in enumerate(rows) if r.get(self.x) not in (None, "") and float(r[self.x]) >= self.budget),
-                   len(rows) - 1)
+        end = next((i for i, r in enumerate(rows) if float(r[self.x]) >= self.budget), len(rows) - 1)
         return rows[:end + 1]
 
 
@@ -383,10 +382,15 @@ def jobs(spec: Spec, root: Path, keep: Path | None = None) -> list[Job]:
 
 def _rows(metrics: Path, x: str) -> list[dict]:
     """A run's metrics rows; RunDirError when a row has no value of x (a damaged or foreign file)."""
-    from policysearch.rundir import RunDirError
     from policysearch.run import read_metrics
 
-    rows = read_metrics(metrics)
+    return _with_x(read_metrics(metrics), metrics, x)
+
+
+def _with_x(rows: list[dict], metrics: Path, x: str) -> list[dict]:
+    """rows (read from `metrics`) when every one has a value of x; else RunDirError naming the file."""
+    from policysearch.rundir import RunDirError
+
     if any(r.get(x) in (None, "") for r in rows):
         raise RunDirError(f"{metrics} has rows without a value of {x}; the run directory is damaged (start it over "
                           f"with a new --out, or delete it)")
@@ -455,6 +459,7 @@ def run_job(job: Job) -> dict:
     try:
         rows = None if job.kept is None else archive.kept_rows(job.config, job.kept, job.finished)
         if rows is not None:
+            rows = _with_x(rows, job.kept / "metrics.csv", job.x)  # checked as a run's own rows are
             return {"key": job.key, "status": "done", "rows": job.trim(rows), "error": "",
                     "seconds": time.perf_counter() - t0, "kept": True}
         if job.iterations is not None:  # a planner: its iterations, not a budget of samples
